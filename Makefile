@@ -1,0 +1,30 @@
+# hipjax: `make install`, `make test`, `make train ENV=walker_run_v1`, `make bench ENV=walker_run_v1`
+PYTHON ?= python3.11
+VENV ?= .venv
+PY := $(VENV)/bin/python
+ENV ?= walker_run_v1
+ALGO ?= sac
+STEPS ?=
+SEEDS ?=
+OUT ?=
+export MUJOCO_GL ?= egl
+
+TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT))
+
+.PHONY: install test train bench plot
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+
+install: $(PY)
+	$(PY) -m pip install -q -e ".[test,bench]"
+
+test: install
+	$(PY) -m pytest
+
+train: install
+	$(PY) -m hipjax train $(TRAIN_ARGS)
+
+bench: install
+	$(PY) -m hipjax bench --env $(ENV) --algo $(ALGO)

@@ -1,0 +1,234 @@
+"""A family: eight compiled MuJoCo models stacked into one batched mjx.Model, stepped as one.
+
+The Playground task supplies reset, observation and reward; its model attribute is swapped for
+each member's inside a vmap (Playground's domain-randomisation pattern), so all members run in
+one compiled function.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from envs import families, fidelity as fidelity_lib, wrappers
+
+
+@struct.dataclass
+class FamilyState:
+    """Leaves are [M, ...] or [M, E, ...] (M members, E envs per member).
+
+    obs: what the agent sees now (after auto-reset: the first observation of the new episode).
+    next_obs: the observation that ended the last transition, before any reset; store this.
+    reward: summed over the action repeat. terminated: the physics failed (NaN), do not
+    bootstrap. truncated: the time limit, bootstrap. t: agent steps into the episode.
+    """
+
+    env: Any
+    obs: jax.Array
+    next_obs: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    t: jax.Array
+    key: jax.Array
+    member: jax.Array
+
+
+def _load_task(task: str, fidelity: str):
+    from mujoco_playground import registry  # heavy import, kept out of `import envs`
+
+    base = registry.dm_control_suite.get_default_config(task)
+    sim_dt = fidelity_lib.sim_dt(task, fidelity, float(base.sim_dt))
+    # impl="jax": Playground's default "warp" is 10-100x slower on CPU.
+    env = registry.load(task, config_overrides={"impl": "jax", "sim_dt": sim_dt})
+    return env.unwrapped
+
+
+def _model_edits_in_code(env) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """What the Playground task changes on its compiled model beyond the XML (e.g. FingerSpin's
+    hinge damping, as dm_control's task does at episode start), as (field, indices, values)."""
+    plain = mujoco.MjSpec.from_file(env.xml_path).compile()
+    edits = []
+    for field in dir(plain):
+        a, b = getattr(plain, field, None), getattr(env.mj_model, field, None)
+        if not isinstance(a, np.ndarray) or not isinstance(b, np.ndarray) or a.shape != b.shape:
+            continue
+        if a.dtype.kind not in "fiu":
+            continue
+        differ = np.flatnonzero(~np.isclose(a, b, equal_nan=True).reshape(-1))
+        if differ.size:
+            edits.append((field, differ, b.reshape(-1)[differ]))
+    return edits
+
+
+def stack_models(models: list[mjx.Model]) -> tuple[mjx.Model, Any, tuple[str, ...]]:
+    """Stacks the leaves that differ across members under model 0's tree structure.
+
+    Returns the batched model, its vmap in_axes (0 where a field differs, None elsewhere) and
+    the names of the fields that differ. A plain tree.map(stack) fails because static NumPy
+    metadata (e.g. geom_rbound_hfield) differs between members after geometry edits.
+    """
+    flat0, treedef = jax.tree_util.tree_flatten_with_path(models[0])
+    others = [jax.tree_util.tree_leaves(m) for m in models[1:]]
+    leaves, axes, differing = [], [], []
+    for i, (path, leaf0) in enumerate(flat0):
+        column = [leaf0] + [o[i] for o in others]
+        if all(np.array_equal(np.asarray(leaf0), np.asarray(c)) for c in column[1:]):
+            leaves.append(leaf0)
+            axes.append(None)
+        else:
+            leaves.append(jnp.stack(column))
+            axes.append(0)
+            differing.append(jax.tree_util.keystr(path).split(".")[-1].strip("[]'\""))
+    treedef = jax.tree_util.tree_structure(models[0])
+    return (jax.tree_util.tree_unflatten(treedef, leaves),
+            jax.tree_util.tree_unflatten(treedef, axes), tuple(sorted(set(differing))))
+
+
+class Family:
+    """Eight members of one DMC task, reset and stepped together (see `envs.make`)."""
+
+    def __init__(self, spec: families.FamilySpec, *, fidelity: str = "fast", action_repeat: int = 1,
+                 episode_length: int | None = None, sticky_p: float = 0.0,
+                 envs_per_member: int | None = None, auto_reset: bool = True):
+        fidelity_lib.check(fidelity)
+        if not isinstance(action_repeat, int) or action_repeat < 1:
+            raise ValueError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
+        if not 0.0 <= sticky_p <= 1.0:
+            raise ValueError(f"sticky_p is a probability and must lie in [0, 1], got {sticky_p!r}")
+        if envs_per_member is not None and envs_per_member < 1:
+            raise ValueError(f"envs_per_member must be >= 1 or None, got {envs_per_member!r}")
+        self.spec = spec
+        self.name = spec.name
+        self.fidelity = fidelity
+        self.action_repeat = action_repeat
+        self.sticky_p = float(sticky_p)
+        self.envs_per_member = envs_per_member
+        self.auto_reset = auto_reset
+        self.members = families.MEMBERS
+        self.values = tuple(float(v) for v in spec.values)
+        self.split = {k: tuple(v) for k, v in spec.split.items()}
+
+        self._task = _load_task(spec.task, fidelity)
+        task_steps = int(self._task._config.episode_length)
+        if episode_length is None:
+            episode_length = math.ceil(task_steps / action_repeat)
+        if episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1 agent step, got {episode_length!r}")
+        self.episode_length = int(episode_length)
+
+        code_edits = _model_edits_in_code(self._task)
+        self.mj_models = []
+        for value in self.values:
+            mj_model = self._member_spec(value).compile()
+            for field, idx, vals in code_edits:
+                if field != "opt_timestep":
+                    getattr(mj_model, field).reshape(-1)[idx] = vals
+            mj_model.opt.timestep = self._task.sim_dt
+            self.mj_models.append(mj_model)
+        # Reset reads sizes and joint ranges from the CPU model; identical across members.
+        self._task._mj_model = self.mj_models[0]
+        models = [mjx.put_model(m, impl="jax") for m in self.mj_models]
+        self.model, self.model_axes, self.differing_fields = stack_models(models)
+        self.action_size = int(self._task.action_size)
+        self.obs_size = int(np.prod(jax.eval_shape(self._task.reset, jax.random.key(0)).obs.shape))
+        self.n_substeps = int(self._task.n_substeps) * action_repeat
+        self.control_dt = float(self._task.dt) * action_repeat
+        self.reset = jax.jit(self._reset)
+        self.step = jax.jit(self._step)
+
+    # -- building -----------------------------------------------------------------------------
+    def _member_spec(self, value: float) -> mujoco.MjSpec:
+        spec = mujoco.MjSpec.from_file(self._task.xml_path)
+        self.spec.edit(spec, float(value))
+        fidelity_lib.apply(spec, self.spec.task, self.fidelity)
+        return spec
+
+    def member_index(self, member: str | int) -> int:
+        if isinstance(member, (int, np.integer)):
+            if not 0 <= member < len(self.members):
+                raise ValueError(f"member index must lie in 0..{len(self.members) - 1}, got {member}")
+            return int(member)
+        if member not in self.members:
+            raise ValueError(f"unknown member {member!r}; members are {self.members}")
+        return self.members.index(member)
+
+    def member_xml(self, member: str | int) -> str:
+        """The member's model as self-contained XML (for MuJoCo's viewer or dm_control).
+
+        The Playground task's edits in code (FingerSpin's hinge damping) are not in the XML;
+        dm_control's task applies the same ones at episode start."""
+        return self._member_spec(self.values[self.member_index(member)]).to_xml()
+
+    # -- one member, one env ------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _with_model(self, model):
+        old = self._task._mjx_model
+        self._task._mjx_model = model
+        try:
+            yield self._task
+        finally:
+            self._task._mjx_model = old
+
+    def _reset_one(self, model, key, member):
+        key, task_key = jax.random.split(key)
+        with self._with_model(model) as task:
+            env = task.reset(task_key)
+        zero = jnp.zeros((), jnp.float32)
+        return FamilyState(env=env, obs=env.obs, next_obs=env.obs, reward=zero,
+                           terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
+                           t=jnp.zeros((), jnp.int32), key=key, member=member)
+
+    def _step_one(self, model, state: FamilyState, action):
+        def physics_step(env, a):
+            with self._with_model(model) as task:
+                return task.step(env, a)
+
+        env, reward, failed = wrappers.repeat_action(physics_step, state.env, action, self.action_repeat)
+        key, sticky_key, reset_key = jax.random.split(state.key, 3)
+        seen = wrappers.sticky_observation(sticky_key, env.obs, state.obs, self.sticky_p)
+        terminated, truncated, t = wrappers.time_limit(failed, state.t, self.episode_length)
+        stepped = FamilyState(env=env, obs=seen, next_obs=seen, reward=reward, terminated=terminated,
+                              truncated=truncated, t=t, key=key, member=state.member)
+        if not self.auto_reset:
+            return stepped
+        fresh = self._reset_one(model, reset_key, state.member)
+        return wrappers.auto_reset(stepped, fresh, terminated | truncated)
+
+    # -- the batch ----------------------------------------------------------------------------
+    def _batch_shape(self):
+        m = len(self.members)
+        return (m,) if self.envs_per_member is None else (m, self.envs_per_member)
+
+    def _vmapped(self, fn):
+        inner = fn if self.envs_per_member is None else jax.vmap(fn, in_axes=(None, 0, 0))
+        return jax.vmap(inner, in_axes=(self.model_axes, 0, 0))
+
+    def _reset(self, key: jax.Array) -> FamilyState:
+        shape = self._batch_shape()
+        keys = jax.random.split(key, math.prod(shape)).reshape(shape + key.shape)
+        member = jnp.broadcast_to(jnp.arange(shape[0], dtype=jnp.int32).reshape(
+            (shape[0],) + (1,) * (len(shape) - 1)), shape)
+        return self._vmapped(self._reset_one)(self.model, keys, member)
+
+    def _step(self, state: FamilyState, action: jax.Array) -> FamilyState:
+        expected = self._batch_shape() + (self.action_size,)
+        if tuple(action.shape) != expected:
+            raise ValueError(
+                f"{self.name}: action must have shape {expected} ([members, "
+                f"{'envs_per_member, ' if self.envs_per_member else ''}action_size]), got {tuple(action.shape)}"
+            )
+        return self._vmapped(self._step_one)(self.model, state, action.astype(jnp.float32))
+
+    def __repr__(self):
+        return (f"Family({self.name!r}, fidelity={self.fidelity!r}, members={self.members}, "
+                f"values={self.values}, action_repeat={self.action_repeat}, "
+                f"episode_length={self.episode_length}, sticky_p={self.sticky_p})")

@@ -1,0 +1,275 @@
+"""Every knob of a run, as frozen dataclasses validated on construction.
+
+`Config` is the whole run; `Config.preset("paper")` gives the original's values
+(shared/REFERENCE.md). The CLI (`python -m hipjax train --help`) is generated from these classes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any, Optional
+
+ALGOS = ("sac", "hipbmdp", "hipbmdp_nobisim", "deepmdp")
+UPDATE_SCHEDULES = ("per_task", "joint")
+
+# The task-bisimulation weight α_ψ per family (paper's table; the code used 0.01 throughout).
+ALPHA_PSI = {
+    "finger_spin": 0.1, "cheetah_run": 0.1, "walker_run_v0": 1.0, "walker_run_v1": 0.01,
+}
+
+
+def _require(ok: bool, field: str, message: str) -> None:
+    if not ok:
+        raise ValueError(f"config field {field!r}: {message}")
+
+
+def _positive_int(obj, *names):
+    for name in names:
+        value = getattr(obj, name)
+        _require(isinstance(value, int) and not isinstance(value, bool) and value >= 1, name,
+                 f"must be an integer >= 1, got {value!r}")
+
+
+def _in_range(obj, name, lo, hi, *, lo_open=False, hi_open=False):
+    value = getattr(obj, name)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+    lo_b, hi_b = "(" if lo_open else "[", ")" if hi_open else "]"
+    _require(ok, name, f"must lie in {lo_b}{lo}, {hi}{hi_b}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The family and its wrappers."""
+
+    name: str = "walker_run_v1"
+    fidelity: str = "fast"          # "fast" (Playground's solver options) or "dmc" (dm_control's)
+    action_repeat: int = 2          # the original's; rewards are summed over repeats
+    episode_length: Optional[int] = None  # agent steps; None: the task's 1000 control steps / repeat
+    sticky_p: float = 0.0           # probability of seeing the previous observation again
+    train_members: Optional[tuple[int, ...]] = None  # None: the family's split["train"]
+
+    def __post_init__(self):
+        import envs
+
+        _require(self.name in envs.names(), "env.name",
+                 f"unknown family {self.name!r}; known: {', '.join(envs.names())}")
+        _require(self.fidelity in envs.FIDELITIES, "env.fidelity",
+                 f"must be one of {envs.FIDELITIES}, got {self.fidelity!r}")
+        _positive_int(self, "action_repeat")
+        if self.episode_length is not None:
+            _positive_int(self, "episode_length")
+        _in_range(self, "sticky_p", 0.0, 1.0)
+        if self.train_members is not None:
+            members = tuple(self.train_members)
+            object.__setattr__(self, "train_members", members)
+            _require(len(members) >= 1 and len(set(members)) == len(members)
+                     and all(isinstance(i, int) and 0 <= i < 8 for i in members),
+                     "env.train_members", f"must be distinct member indices in 0..7, got {members}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """Soft actor-critic: twin critics, tanh-Gaussian actor, learned temperature."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    alpha_lr: float = 1e-4
+    alpha_beta1: float = 0.5
+    init_temperature: float = 0.1
+    discount: float = 0.99
+    critic_tau: float = 0.01
+    actor_update_period: int = 2
+    target_update_period: int = 2
+    log_std_min: float = -10.0
+    log_std_max: float = 2.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+        _require(len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden),
+                 "sac.hidden", f"must be positive layer widths, got {self.hidden}")
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_temperature"):
+            _in_range(self, name, 0.0, float("inf"), lo_open=True, hi_open=True)
+        _in_range(self, "alpha_beta1", 0.0, 1.0, hi_open=True)
+        _in_range(self, "discount", 0.0, 1.0, hi_open=True)
+        _in_range(self, "critic_tau", 0.0, 1.0, lo_open=True)
+        _positive_int(self, "actor_update_period", "target_update_period")
+        _require(self.log_std_min < self.log_std_max, "sac.log_std_min",
+                 f"must be below log_std_max ({self.log_std_min} >= {self.log_std_max})")
+
+
+@dataclasses.dataclass(frozen=True)
+class HiPBMDPConfig:
+    """State encoder φ, task encoder ψ, Gaussian dynamics T(z, a, θ), reward model, and the
+    task-bisimulation loss (used by hipbmdp, hipbmdp_nobisim and, without ψ, deepmdp)."""
+
+    latent_dim: int = 50            # φ(o): MLP -> 50 -> LayerNorm -> tanh
+    encoder_hidden: int = 256
+    theta_dim: int = 50             # ψ(id): embedding 50 -> ReLU -> 100 -> ReLU -> 50
+    psi_hidden: int = 100
+    model_hidden: int = 200
+    alpha_psi: Optional[float] = None  # None: the family's value (ALPHA_PSI), else 0.01
+    model_loss: str = "mse"         # "mse" on the predicted mean (eq. 3) or "nll" (σ learned)
+    pairing: str = "same_latent"    # "same_latent" (eq. 2, original code) or "own_states" (eq. 3)
+    model_lr: float = 1e-3
+    encoder_tau: float = 0.05
+    model_weight: float = 1.0
+    reward_weight: float = 1.0
+    fewshot_transitions: int = 100
+    fewshot_steps: int = 100
+    fewshot_lr: float = 1e-2
+
+    def __post_init__(self):
+        _positive_int(self, "latent_dim", "encoder_hidden", "theta_dim", "psi_hidden", "model_hidden",
+                      "fewshot_transitions", "fewshot_steps")
+        if self.alpha_psi is not None:
+            _in_range(self, "alpha_psi", 0.0, float("inf"), hi_open=True)
+        _require(self.model_loss in ("mse", "nll"), "hipbmdp.model_loss",
+                 f"must be 'mse' or 'nll', got {self.model_loss!r}")
+        _require(self.pairing in ("same_latent", "own_states"), "hipbmdp.pairing",
+                 f"must be 'same_latent' or 'own_states', got {self.pairing!r}")
+        for name in ("model_lr", "fewshot_lr"):
+            _in_range(self, name, 0.0, float("inf"), lo_open=True, hi_open=True)
+        _in_range(self, "encoder_tau", 0.0, 1.0, lo_open=True)
+        _in_range(self, "model_weight", 0.0, float("inf"), hi_open=True)
+        _in_range(self, "reward_weight", 0.0, float("inf"), hi_open=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One run: `steps` loop steps, each stepping every training member once."""
+
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    algo: str = "sac"
+    steps: int = 20_000             # loop steps (agent steps per training member)
+    seeds: int = 1                  # vmapped in the same program
+    seed: int = 0
+    batch_size: int = 128           # per training member
+    replay_capacity: int = 100_000  # transitions per member
+    warmup_steps: int = 1_000       # loop steps of uniform random actions before updates
+    update: str = "joint"           # "per_task" (Algorithm 1) or "joint" (one task-stratified batch)
+    updates_per_step: int = 1
+    chunk_steps: int = 1_000        # loop steps per compiled chunk call
+    eval_every: int = 5_000         # loop steps between evaluations
+    eval_episodes: int = 2          # per member, deterministic policy
+    checkpoint_every: int = 10_000
+    out: Optional[str] = None       # run directory; None: runs/<env>-<algo>-<time>
+    tensorboard: bool = False
+    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+    hipbmdp: HiPBMDPConfig = dataclasses.field(default_factory=HiPBMDPConfig)
+
+    def __post_init__(self):
+        if isinstance(self.env, str):
+            object.__setattr__(self, "env", EnvConfig(name=self.env))
+        _require(self.algo in ALGOS, "algo", f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
+        _require(self.update in UPDATE_SCHEDULES, "update",
+                 f"must be one of {UPDATE_SCHEDULES}, got {self.update!r}")
+        _positive_int(self, "steps", "seeds", "batch_size", "replay_capacity", "updates_per_step",
+                      "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every")
+        _require(isinstance(self.seed, int) and self.seed >= 0, "seed", f"must be an integer >= 0, got {self.seed!r}")
+        _require(isinstance(self.warmup_steps, int) and self.warmup_steps >= 0, "warmup_steps",
+                 f"must be an integer >= 0, got {self.warmup_steps!r}")
+        _require(self.batch_size <= self.replay_capacity, "batch_size",
+                 f"({self.batch_size}) cannot exceed replay_capacity ({self.replay_capacity})")
+        _require(self.warmup_steps >= 1 or self.batch_size <= 1, "warmup_steps",
+                 "must be >= 1 so the replay holds data before the first update")
+        _require(self.eval_every % self.chunk_steps == 0, "eval_every",
+                 f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.eval_every}")
+        _require(self.checkpoint_every % self.chunk_steps == 0, "checkpoint_every",
+                 f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.checkpoint_every}")
+
+    # -- derived --------------------------------------------------------------------------------
+    @property
+    def family_key(self) -> str:
+        return self.env.name
+
+    def alpha_psi(self) -> float:
+        if self.algo == "hipbmdp_nobisim":
+            return 0.0
+        if self.hipbmdp.alpha_psi is not None:
+            return self.hipbmdp.alpha_psi
+        name = self.env.name
+        for key, value in ALPHA_PSI.items():
+            if name == key or name.startswith(key):
+                return value
+        return 0.01
+
+    # -- presets and (de)serialisation ----------------------------------------------------------
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "Config":
+        if name == "cpu":
+            return replace(cls(), **overrides)
+        if name == "paper":
+            base = cls(steps=1_000_000, seeds=10, replay_capacity=1_000_000 // 4, warmup_steps=1_500,
+                       update="per_task", eval_every=10_000, eval_episodes=10,
+                       sac=SACConfig(hidden=(1024, 1024)),
+                       hipbmdp=HiPBMDPConfig(encoder_hidden=1024))
+            return replace(base, **overrides)
+        raise ValueError(f"unknown preset {name!r}; presets: cpu, paper")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Config":
+        return _from_dict(cls, data)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _from_dict(cls, data: dict):
+    kwargs = {}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in data.items():
+        if key not in fields:
+            raise ValueError(f"config has no field {key!r} (in {cls.__name__})")
+        sub = _dataclass_type(fields[key])
+        if sub is not None and isinstance(value, dict):
+            value = _from_dict(sub, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+_SUBCONFIGS = {"env": EnvConfig, "sac": SACConfig, "hipbmdp": HiPBMDPConfig}
+
+
+def _dataclass_type(field) -> Any:
+    return _SUBCONFIGS.get(field.name)
+
+
+def replace(config: Config, **overrides) -> Config:
+    """`dataclasses.replace` that also takes dotted names: replace(c, **{"sac.actor_lr": 3e-4})."""
+    nested: dict[str, dict] = {}
+    flat = {}
+    for key, value in overrides.items():
+        if "." in key:
+            head, tail = key.split(".", 1)
+            nested.setdefault(head, {})[tail] = value
+        else:
+            flat[key] = value
+    for head, sub in nested.items():
+        if head not in _SUBCONFIGS:
+            raise ValueError(f"config has no section {head!r}; sections: {', '.join(_SUBCONFIGS)}")
+        flat[head] = dataclasses.replace(flat.get(head, getattr(config, head)), **sub)
+    return dataclasses.replace(config, **flat)
+
+
+def differences(a: Config, b: Config) -> list[str]:
+    """Dotted field names whose values differ, for refusing a checkpoint of another config."""
+    out = []
+
+    def walk(x, y, prefix):
+        for key in sorted(set(x) | set(y)):
+            vx, vy = x.get(key), y.get(key)
+            if isinstance(vx, dict) and isinstance(vy, dict):
+                walk(vx, vy, f"{prefix}{key}.")
+            elif vx != vy:
+                out.append(f"{prefix}{key}: {vx!r} != {vy!r}")
+
+    walk(a.to_dict(), b.to_dict(), "")
+    return out
