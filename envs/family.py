@@ -182,6 +182,7 @@ class Family:
         key, task_key = jax.random.split(key)
         with self._with_model(model) as task:
             env = task.reset(task_key)
+            env = fidelity_lib.after_reset(self.spec.task, self.fidelity, task, env)
         zero = jnp.zeros((), jnp.float32)
         return FamilyState(env=env, obs=env.obs, next_obs=env.obs, reward=zero,
                            terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
@@ -190,7 +191,8 @@ class Family:
     def _step_one(self, model, state: FamilyState, action):
         def physics_step(env, a):
             with self._with_model(model) as task:
-                return task.step(env, a)
+                stepped = task.step(env, a)
+                return fidelity_lib.after_step(self.spec.task, self.fidelity, task, stepped, a)
 
         env, reward, failed = wrappers.repeat_action(physics_step, state.env, action, self.action_repeat)
         key, sticky_key, reset_key = jax.random.split(state.key, 3)
@@ -208,25 +210,40 @@ class Family:
         m = len(self.members)
         return (m,) if self.envs_per_member is None else (m, self.envs_per_member)
 
-    def _vmapped(self, fn):
-        inner = fn if self.envs_per_member is None else jax.vmap(fn, in_axes=(None, 0, 0))
-        return jax.vmap(inner, in_axes=(self.model_axes, 0, 0))
+    def _vmapped(self, fn, nested: bool, model_axes):
+        inner = jax.vmap(fn, in_axes=(None, 0, 0)) if nested else fn
+        return jax.vmap(inner, in_axes=(model_axes, 0, 0))
 
-    def _reset(self, key: jax.Array) -> FamilyState:
-        shape = self._batch_shape()
+    def members_model(self, members) -> tuple[mjx.Model, Any]:
+        """The batched model of a subset of members (e.g. the training members), with in_axes."""
+        idx = np.asarray([self.member_index(m) for m in members])
+        take = lambda leaf, axis: leaf if axis is None else leaf[idx]
+        return jax.tree.map(take, self.model, self.model_axes, is_leaf=lambda x: x is None), self.model_axes
+
+    def reset_members(self, model, key: jax.Array, members, envs_per_member: int | None = None) -> FamilyState:
+        """Resets the given members (ids, in the order of `model`'s leading axis)."""
+        members = jnp.asarray(members, jnp.int32)
+        shape = members.shape if envs_per_member is None else members.shape + (envs_per_member,)
         keys = jax.random.split(key, math.prod(shape)).reshape(shape + key.shape)
-        member = jnp.broadcast_to(jnp.arange(shape[0], dtype=jnp.int32).reshape(
-            (shape[0],) + (1,) * (len(shape) - 1)), shape)
-        return self._vmapped(self._reset_one)(self.model, keys, member)
+        member = jnp.broadcast_to(members.reshape(members.shape + (1,) * (len(shape) - 1)), shape)
+        return self._vmapped(self._reset_one, envs_per_member is not None, self.model_axes)(model, keys, member)
 
-    def _step(self, state: FamilyState, action: jax.Array) -> FamilyState:
-        expected = self._batch_shape() + (self.action_size,)
+    def step_members(self, model, state: FamilyState, action: jax.Array) -> FamilyState:
+        """Steps a state made by `reset_members` with the same model; action [members, (E,) A]."""
+        expected = tuple(state.t.shape) + (self.action_size,)
         if tuple(action.shape) != expected:
             raise ValueError(
                 f"{self.name}: action must have shape {expected} ([members, "
-                f"{'envs_per_member, ' if self.envs_per_member else ''}action_size]), got {tuple(action.shape)}"
+                f"{'envs_per_member, ' if state.t.ndim > 1 else ''}action_size]), got {tuple(action.shape)}"
             )
-        return self._vmapped(self._step_one)(self.model, state, action.astype(jnp.float32))
+        step = self._vmapped(self._step_one, state.t.ndim > 1, self.model_axes)
+        return step(model, state, action.astype(jnp.float32))
+
+    def _reset(self, key: jax.Array) -> FamilyState:
+        return self.reset_members(self.model, key, np.arange(len(self.members)), self.envs_per_member)
+
+    def _step(self, state: FamilyState, action: jax.Array) -> FamilyState:
+        return self.step_members(self.model, state, action)
 
     def __repr__(self):
         return (f"Family({self.name!r}, fidelity={self.fidelity!r}, members={self.members}, "

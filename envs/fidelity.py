@@ -4,11 +4,25 @@ Playground's DMC XMLs trade accuracy for speed (2-4 solver iterations, Euler dam
 integrators); dm_control runs MuJoCo's defaults. `fidelity="dmc"` restores dm_control's options
 from its XMLs (dm_control/suite/*.xml) so the dynamics match the original benchmark.
 Measured distances to dm_control are in docs/fidelity.md.
+
+Besides the options, "dmc" also reproduces what dm_control *reports* after a step:
+
+- dm_control's (legacy) `Physics.step` ends with `mj_step1`, so positions, velocities and the
+  position/velocity sensors it reads for observation and reward belong to the new state. MJX's
+  `step` is forward-then-integrate, so after it `xpos`, `xmat` and the sensors still describe the
+  state one substep earlier (Playground reads its observation from there). `after_step` runs
+  the same position and velocity stages (`sync`) and recomputes observation and reward; this
+  changes no dynamics (the next `mjx.step` recomputes them anyway, warm start untouched).
+  Acceleration-stage sensors (touch) stay from the last substep, as in dm_control.
+- Playground's walker observation puts the torso's zz orientation where dm_control has the
+  torso height; "dmc" restores the height.
+"fast" keeps Playground's behaviour unchanged.
 """
 
 from __future__ import annotations
 
 import mujoco
+from mujoco import mjx
 
 FIDELITIES = ("fast", "dmc")
 
@@ -61,3 +75,48 @@ def apply(spec: mujoco.MjSpec, task: str, fidelity: str) -> None:
     for name in options.get("colliding_geoms", ()):
         geom = spec.geom(name)
         geom.contype, geom.conaffinity = 1, 1
+
+
+# -- what dm_control reports after a step (fidelity="dmc" only) ---------------------------------
+
+def sync(model: mjx.Model, data: mjx.Data) -> mjx.Data:
+    """MJX's equivalent of `mj_step1`: position and velocity stages plus their sensors."""
+    data = mjx.fwd_position(model, data)
+    data = mjx.sensor_pos(model, data)
+    data = mjx.fwd_velocity(model, data)
+    return mjx.sensor_vel(model, data)
+
+
+def _walker_height(task_env, data, obs):
+    # dm_control: [orientations (xx, xz of bodies 1..), torso height z, qvel]; Playground put
+    # the torso's xmat zz where the height goes.
+    index = 2 * (task_env.mj_model.nbody - 1)
+    return obs.at[index].set(data.xpos[task_env.mj_model.body("torso").id, 2])
+
+
+_DMC_OBSERVATION_FIXES = {"Walker": _walker_height}
+
+
+def _dmc_observation(task: str, task_env, data, obs):
+    for prefix, fix in _DMC_OBSERVATION_FIXES.items():
+        if task.startswith(prefix):
+            return fix(task_env, data, obs)
+    return obs
+
+
+def after_reset(task: str, fidelity: str, task_env, env):
+    """The Playground reset state `env` as dm_control would observe it (no-op for "fast")."""
+    if fidelity == "fast":
+        return env
+    return env.replace(obs=_dmc_observation(task, task_env, env.data, env.obs))
+
+
+def after_step(task: str, fidelity: str, task_env, env, action):
+    """The Playground state `env` after `task_env.step(..., action)`, with data, observation and
+    reward as dm_control reports them (no-op for "fast"). `task_env` holds the member's model."""
+    if fidelity == "fast":
+        return env
+    data = sync(task_env.mjx_model, env.data)
+    reward = task_env._get_reward(data, action, env.info, env.metrics)
+    obs = _dmc_observation(task, task_env, data, task_env._get_obs(data, env.info))
+    return env.replace(data=data, obs=obs, reward=reward)

@@ -1,0 +1,11 @@
+"""hipjax: Hidden-Parameter Block MDPs (Zhang et al., ICLR 2021) in JAX/MJX.
+
+    import hipjax
+    result = hipjax.train(hipjax.Config(env="walker_run_v1", algo="sac", steps=20_000, seeds=3))
+    result.metrics, result.evaluations, result.run_dir, result.state
+"""
+
+from hipjax.config import Config, EnvConfig, HiPBMDPConfig, SACConfig, replace
+from hipjax.trainer import Result, TrainingDiverged, train
+
+__all__ = ["Config", "EnvConfig", "HiPBMDPConfig", "Result", "SACConfig", "TrainingDiverged", "replace", "train"]

@@ -1,0 +1,5 @@
+import sys
+
+from hipjax.cli import main
+
+sys.exit(main())

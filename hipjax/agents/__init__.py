@@ -1,0 +1,1 @@
+"""Agents: one module per algorithm, each exposing pure init / act / update."""

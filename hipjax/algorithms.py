@@ -1,0 +1,39 @@
+"""Algorithms by name: each is (init, act, update) over pure pytrees.
+
+    init(key) -> agent
+    act(agent, obs[..., O], member[...], key, deterministic) -> action[..., A]
+    update(agent, batch: Transition[T, B, ...], key) -> (agent, metrics: dict of scalars)
+
+`member` is the member id, the only task information an agent gets (HiP-MDP); an agent that
+conditions on θ maps ids of held-out members to its zero-shot θ itself.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+
+class Algorithm(NamedTuple):
+    name: str
+    init: Callable[..., Any]
+    act: Callable[..., Any]
+    update: Callable[..., Any]
+
+
+def make(config, obs_size: int, action_size: int, train_members: tuple[int, ...]) -> Algorithm:
+    name = config.algo
+    if name == "sac":
+        from hipjax.agents import sac
+
+        cfg = config.sac
+        return Algorithm(
+            name=name,
+            init=lambda key: sac.init(key, obs_size, action_size, cfg),
+            act=lambda agent, obs, member, key, deterministic: sac.act(agent, cfg, obs, key, deterministic),
+            update=lambda agent, batch, key: sac.update(agent, cfg, batch, key),
+        )
+    if name in ("hipbmdp", "hipbmdp_nobisim", "deepmdp"):
+        from hipjax.agents import hipbmdp
+
+        return hipbmdp.algorithm(config, obs_size, action_size, train_members)
+    raise ValueError(f"unknown algorithm {name!r}")

@@ -1,0 +1,71 @@
+"""Orbax checkpoints of the whole train state (agent, replay, simulators, RNG, step) with the
+config beside it. Orbax writes each step to a temporary folder and renames it when complete,
+so a crash mid-save leaves the previous checkpoint intact."""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import orbax.checkpoint as ocp
+
+from hipjax.config import Config, differences
+
+# Fields a resumed run may change: how far to go and how to report it.
+RESUMABLE_CHANGES = ("steps", "out", "tensorboard", "eval_every", "checkpoint_every")
+
+
+class CheckpointMismatch(ValueError):
+    pass
+
+
+def manager(run_dir: str) -> ocp.CheckpointManager:
+    options = ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False,
+                                           cleanup_tmp_directories=True)
+    return ocp.CheckpointManager(os.path.abspath(os.path.join(run_dir, "checkpoints")), options=options)
+
+
+def _payload(state) -> dict:
+    # Leaves by position; Orbax refuses zero-size arrays (e.g. mjx.Data.act of a model without
+    # activations), and those carry nothing to restore.
+    return {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(state)) if leaf.size}
+
+
+def save(mgr: ocp.CheckpointManager, state, config: Config) -> None:
+    step = int(jax.device_get(state.step))
+    if step in mgr.all_steps():
+        return
+    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_payload(state)),
+                                           config=ocp.args.JsonSave(config.to_dict())))
+    mgr.wait_until_finished()
+
+
+def check_compatible(saved: Config, config: Config) -> None:
+    diffs = [d for d in differences(saved, config) if d.split(".")[0].split(":")[0] not in RESUMABLE_CHANGES]
+    if diffs:
+        raise CheckpointMismatch(
+            "the checkpoint was written by a different config; these fields differ (saved != requested):\n  "
+            + "\n  ".join(diffs)
+            + "\nResume with the saved config (config.json in the run directory) or start a new run "
+              "with another --out.")
+
+
+def saved_config(mgr: ocp.CheckpointManager) -> Config | None:
+    step = mgr.latest_step()
+    if step is None:
+        return None
+    return Config.from_dict(mgr.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))["config"])
+
+
+def restore(mgr: ocp.CheckpointManager, abstract_state, config: Config):
+    """The latest checkpoint, after checking it was written by a compatible config."""
+    saved = saved_config(mgr)
+    if saved is None:
+        return None
+    check_compatible(saved, config)
+    step = mgr.latest_step()
+    target = jax.tree.map(ocp.utils.to_shape_dtype_struct, _payload(abstract_state))
+    restored = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
+    leaves, treedef = jax.tree.flatten(abstract_state)
+    leaves = [restored.get(str(i), leaf) for i, leaf in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, leaves)

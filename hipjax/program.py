@@ -1,0 +1,178 @@
+"""The compiled program: one pytree state, `train_chunk` = scan over K loop steps of
+act -> step all training members -> store -> update, seeds vmapped; and an evaluation that
+runs the deterministic policy on all eight members.
+
+The loop-step counter lives outside the seed axis: every seed is at the same step, so the
+warm-up switch is a real `lax.cond` even with seeds vmapped (a batched predicate would make
+XLA compute both branches).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+import envs
+from hipjax import algorithms, replay as replay_lib
+from hipjax.config import Config
+from hipjax.types import Transition
+
+
+@struct.dataclass
+class SeedState:
+    env: envs.FamilyState      # the training members, leaves [T, ...]
+    agent: Any
+    replay: replay_lib.Replay
+    key: jax.Array
+    episode_return: jax.Array  # [T] return of the running episode
+    last_return: jax.Array     # [T] return of the last finished episode (NaN before the first)
+
+
+@struct.dataclass
+class TrainState:
+    step: jax.Array            # int32 scalar: loop steps done, shared by all seeds
+    seeds: SeedState           # leaves [S, ...]
+
+
+def _tree_all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)
+              if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+class Program:
+    """Builds the compiled functions of one config on one family."""
+
+    def __init__(self, config: Config, family: envs.Family):
+        self.config = config
+        self.family = family
+        self.train_members = tuple(config.env.train_members or family.split["train"])
+        self.algo = algorithms.make(config, family.obs_size, family.action_size, self.train_members)
+        self.train_model, _ = family.members_model(self.train_members)
+        self.train_chunk = jax.jit(self._train_chunk, donate_argnums=0)
+        self.evaluate = jax.jit(self._evaluate)
+        self.init = jax.jit(self._init)
+        self._compiled = None
+
+    def compiled(self, state: TrainState):
+        """(chunk, evaluate, compile seconds), compiled ahead of time once per Program."""
+        if self._compiled is None:
+            t0 = time.perf_counter()
+            chunk = self.train_chunk.lower(state).compile()
+            t1 = time.perf_counter()
+            evaluate = self.evaluate.lower(state).compile()
+            self._compiled = (chunk, evaluate, {"compile_chunk_s": t1 - t0,
+                                                "compile_eval_s": time.perf_counter() - t1})
+        return self._compiled
+
+    # -- state --------------------------------------------------------------------------------
+    def _init_seed(self, key: jax.Array) -> SeedState:
+        cfg, fam = self.config, self.family
+        k_env, k_agent, key = jax.random.split(key, 3)
+        t = len(self.train_members)
+        return SeedState(
+            env=fam.reset_members(self.train_model, k_env, self.train_members),
+            agent=self.algo.init(k_agent),
+            replay=replay_lib.init(t, cfg.replay_capacity, fam.obs_size, fam.action_size),
+            key=key,
+            episode_return=jnp.zeros((t,), jnp.float32),
+            last_return=jnp.full((t,), jnp.nan, jnp.float32),
+        )
+
+    def _init(self, key: jax.Array) -> TrainState:
+        keys = jax.random.split(key, self.config.seeds)
+        return TrainState(step=jnp.zeros((), jnp.int32), seeds=jax.vmap(self._init_seed)(keys))
+
+    # -- one loop step of one seed ------------------------------------------------------------
+    def _updates(self, agent, replay, key):
+        cfg = self.config
+
+        def one_update(agent, key):
+            k_sample, k_update = jax.random.split(key)
+            batch = replay_lib.sample(replay, k_sample, cfg.batch_size)
+            if cfg.update == "joint":
+                return self.algo.update(agent, batch, k_update)
+            # Algorithm 1: one update per training member, each on that member's data.
+            keys = jax.random.split(k_update, batch.reward.shape[0])
+            per_task = lambda agent, xs: self.algo.update(
+                agent, jax.tree.map(lambda x: x[None], xs[0]), xs[1])
+            agent, metrics = jax.lax.scan(per_task, agent, (batch, keys))
+            return agent, jax.tree.map(jnp.mean, metrics)
+
+        agent, metrics = jax.lax.scan(one_update, agent, jax.random.split(key, cfg.updates_per_step))
+        return agent, jax.tree.map(jnp.mean, metrics)
+
+    def _iteration(self, step, s: SeedState):
+        cfg, fam = self.config, self.family
+        key, k_act, k_random, k_update = jax.random.split(s.key, 4)
+        obs = s.env.obs
+        policy_action = self.algo.act(s.agent, obs, s.env.member, k_act, False)
+        random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
+        action = jnp.where(step < cfg.warmup_steps, random_action, policy_action)
+        env = fam.step_members(self.train_model, s.env, action)
+        replay = replay_lib.add(s.replay, Transition(
+            obs=obs, action=action, reward=env.reward, next_obs=env.next_obs,
+            terminated=env.terminated.astype(jnp.float32), truncated=env.truncated.astype(jnp.float32),
+            member=env.member))
+
+        update = lambda agent, key: self._updates(agent, replay, key)
+        metrics_shape = jax.eval_shape(update, s.agent, k_update)[1]
+        skip = lambda agent, key: (agent, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), metrics_shape))
+        updating = step >= cfg.warmup_steps
+        agent, metrics = jax.lax.cond(updating, update, skip, s.agent, k_update)
+
+        done = env.terminated | env.truncated
+        episode_return = s.episode_return + env.reward
+        s = SeedState(env=env, agent=agent, replay=replay, key=key,
+                      episode_return=jnp.where(done, 0.0, episode_return),
+                      last_return=jnp.where(done, episode_return, s.last_return))
+        metrics = dict(metrics, updated=updating.astype(jnp.float32), reward=jnp.mean(env.reward))
+        return s, metrics
+
+    def _train_chunk(self, state: TrainState):
+        def body(carry, _):
+            step, seeds = carry
+            seeds, metrics = jax.vmap(self._iteration, in_axes=(None, 0))(step, seeds)
+            return (step + 1, seeds), metrics
+
+        (step, seeds), metrics = jax.lax.scan(body, (state.step, state.seeds), None,
+                                              length=self.config.chunk_steps)
+        updated = metrics.pop("updated")                       # [K, S]
+        count = jnp.maximum(updated.sum(0), 1.0)
+        summary = {k: (v * updated).sum(0) / count if k != "reward" else v.mean(0)
+                   for k, v in metrics.items()}                # each [S]
+        summary["updates"] = updated.sum(0)
+        summary["last_return"] = seeds.last_return             # [S, T]
+        summary["finite"] = jax.vmap(_tree_all_finite)(seeds.agent) & jnp.all(
+            jnp.stack([jnp.isfinite(v) for k, v in summary.items() if k not in ("last_return",)]), 0)
+        return TrainState(step=step, seeds=seeds), summary
+
+    # -- evaluation ---------------------------------------------------------------------------
+    def _evaluate_seed(self, agent, key):
+        fam, cfg = self.family, self.config
+        members = np.arange(len(fam.members))
+        k_reset, k_act = jax.random.split(key)
+        state = fam.reset_members(fam.model, k_reset, members, cfg.eval_episodes)   # [M, N]
+
+        def body(carry, k):
+            state, total, alive = carry
+            action = self.algo.act(agent, state.obs, state.member, k, True)
+            state = fam.step_members(fam.model, state, action)
+            total = total + jnp.where(alive, state.reward, 0.0)
+            alive = alive & ~(state.terminated | state.truncated)
+            return (state, total, alive), None
+
+        zeros = jnp.zeros(state.t.shape, jnp.float32)
+        (_, total, _), _ = jax.lax.scan(body, (state, zeros, jnp.ones(state.t.shape, bool)),
+                                        jax.random.split(k_act, fam.episode_length))
+        return total.mean(axis=1)                              # [M]: mean return per member
+
+    def _evaluate(self, state: TrainState) -> jax.Array:
+        """Mean deterministic-policy return per seed and member, [S, 8]."""
+        keys = jax.vmap(lambda k: jax.random.fold_in(k, state.step))(state.seeds.key)
+        return jax.vmap(self._evaluate_seed)(state.seeds.agent, keys)

@@ -1,0 +1,169 @@
+"""The host loop: build, compile once, call the chunk until done; evaluate, log, checkpoint."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import time
+from typing import Any
+
+import jax
+import numpy as np
+
+import envs
+from hipjax import checkpoint, logging as runlog
+from hipjax.config import Config
+from hipjax.program import Program
+
+
+class TrainingDiverged(RuntimeError):
+    pass
+
+
+@dataclasses.dataclass
+class Result:
+    config: Config
+    run_dir: str
+    state: Any
+    metrics: list[dict]       # one record per chunk
+    evaluations: list[dict]   # one record per evaluation
+    timings: dict
+
+
+def split_returns(returns: np.ndarray, split: dict) -> dict:
+    """returns [S, 8] -> {split: {"mean", "stderr", "per_seed"}} (members averaged per seed)."""
+    out = {}
+    for name, members in split.items():
+        per_seed = returns[:, list(members)].mean(axis=1)
+        stderr = per_seed.std(ddof=1) / np.sqrt(len(per_seed)) if len(per_seed) > 1 else 0.0
+        out[name] = {"mean": float(per_seed.mean()), "stderr": float(stderr), "per_seed": per_seed.tolist()}
+    return out
+
+
+def default_run_dir(config: Config) -> str:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return os.path.join("runs", f"{config.env.name}-{config.algo}-{stamp}")
+
+
+def build(config: Config) -> Program:
+    env = config.env
+    family = envs.make(env.name, fidelity=env.fidelity, action_repeat=env.action_repeat,
+                       episode_length=env.episode_length, sticky_p=env.sticky_p)
+    return Program(config, family)
+
+
+def train(config: Config, *, resume: bool = False, progress: bool = True, program: Program | None = None) -> Result:
+    """Runs `config` to `config.steps` loop steps; with `resume`, continues the run directory's
+    latest checkpoint exactly (refused if it was written by a different config)."""
+    if config.steps % config.chunk_steps:
+        raise ValueError(f"config field 'steps': must be a multiple of chunk_steps ({config.chunk_steps}), "
+                         f"got {config.steps}")
+    run_dir = config.out or default_run_dir(config)
+    config = dataclasses.replace(config, out=run_dir)
+    os.makedirs(run_dir, exist_ok=True)
+    mgr = checkpoint.manager(run_dir)
+    if mgr.latest_step() is not None and not resume:
+        raise FileExistsError(f"{run_dir} already holds checkpoints; pass resume=True (--resume) to continue "
+                              "it, or choose another --out")
+    if resume and mgr.latest_step() is not None:
+        checkpoint.check_compatible(checkpoint.saved_config(mgr), config)  # before any compile
+
+    if program is not None:
+        checkpoint.check_compatible(program.config, config)
+    program = program or build(config)
+    family = program.family
+    timings = {"train_members": len(program.train_members)}
+    t0 = time.perf_counter()
+    state = program.init(jax.random.PRNGKey(config.seed))
+    jax.block_until_ready(state)
+    timings["init_s"] = time.perf_counter() - t0
+    if resume:
+        restored = checkpoint.restore(mgr, state, config)
+        if restored is not None:
+            state = restored
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        f.write(config.to_json())
+
+    chunk, evaluate, compile_times = program.compiled(state)
+    timings.update(compile_times)
+
+    log = runlog.RunLog(run_dir, config.tensorboard)
+    transitions_per_step = len(program.train_members)
+    step = int(jax.device_get(state.step))
+    bar = runlog.Progress(config.steps, step, transitions_per_step) if progress else None
+    metrics_log, evals = [], []
+    train_time = eval_time = 0.0
+    try:
+        while step < config.steps:
+            t0 = time.perf_counter()
+            state, summary = chunk(state)
+            summary = jax.device_get(summary)
+            train_time += time.perf_counter() - t0
+            step = int(jax.device_get(state.step))
+            if not np.all(summary["finite"]):
+                bad = [k for k, v in summary.items() if np.asarray(v).dtype.kind == "f"
+                       and not np.all(np.isfinite(np.nan_to_num(v, nan=0.0) if k == "last_return" else v))]
+                raise TrainingDiverged(
+                    f"training diverged before loop step {step}: non-finite values in "
+                    f"{', '.join(bad) or 'the agent parameters'} (seeds {np.flatnonzero(~summary['finite']).tolist()}). "
+                    f"The last good checkpoint in {run_dir}/checkpoints is kept; lower the learning rates "
+                    "or check the rewards, then resume or restart.")
+            record = {"step": step, "env_steps": step * transitions_per_step,
+                      "env_steps_per_s": config.chunk_steps * transitions_per_step / max(time.perf_counter() - t0, 1e-9),
+                      **{k: np.mean(v) for k, v in summary.items() if k not in ("finite", "last_return")},
+                      "last_return": np.nanmean(summary["last_return"], axis=0) if np.isfinite(summary["last_return"]).any() else None}
+            if step % config.eval_every == 0 or step == config.steps:
+                t0 = time.perf_counter()
+                returns = np.asarray(jax.device_get(evaluate(state)))
+                eval_time += time.perf_counter() - t0
+                ev = {"step": step, "returns": returns.tolist(),
+                      "member_mean": returns.mean(0).tolist(), "split": split_returns(returns, family.split)}
+                log.write("eval", ev)
+                evals.append(ev)
+                record["eval"] = {k: v["mean"] for k, v in ev["split"].items()}
+            log.write("metrics", record)
+            metrics_log.append(record)
+            if step % config.checkpoint_every == 0 or step == config.steps:
+                checkpoint.save(mgr, state, config)
+            if bar is not None:
+                bar.update(step, **{f"R_{k[:5]}": f"{v:.0f}" for k, v in record.get("eval", {}).items()})
+    except KeyboardInterrupt:
+        # `state` is the newest dispatched chunk's result (the inputs were donated to it).
+        jax.block_until_ready(state)
+        if all(np.all(np.isfinite(x)) for x in jax.tree.leaves(jax.device_get(state.seeds.agent))
+               if np.asarray(x).dtype.kind == "f"):
+            checkpoint.save(mgr, state, config)
+            print(f"\ninterrupted: saved the state at loop step {int(state.step)} to {run_dir}/checkpoints; "
+                  "continue with --resume")
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    timings.update(train_s=train_time, eval_s=eval_time)
+    with open(os.path.join(run_dir, "timings.json"), "w") as f:
+        json.dump(timings, f, indent=2)
+    return Result(config=config, run_dir=run_dir, state=state, metrics=metrics_log, evaluations=evals,
+                  timings=timings)
+
+
+def summary_text(result: Result) -> str:
+    cfg = result.config
+    lines = [f"hipjax: {cfg.algo} on {cfg.env.name}, {cfg.steps} loop steps x {cfg.seeds} seed(s)"]
+    if result.evaluations:
+        last = result.evaluations[-1]
+        lines.append(f"evaluation at loop step {last['step']} ({cfg.eval_episodes} episode(s) per member, "
+                     "mean ± standard error over seeds):")
+        for name, v in last["split"].items():
+            lines.append(f"  {name:<14} {v['mean']:8.1f} ± {v['stderr']:.1f}")
+        members = "  ".join(f"{m}:{r:.0f}" for m, r in zip(envs.MEMBERS, last["member_mean"]))
+        lines.append(f"  per member     {members}")
+    t = result.timings
+    if t.get("train_s"):
+        sps = len(result.metrics) * cfg.chunk_steps / t["train_s"]
+        lines.append(f"speed: {sps:.0f} loop steps/s = {sps * t['train_members']:.0f} env-steps/s "
+                     f"({t['train_members']} members), excluding compile ({t['compile_chunk_s']:.0f} s "
+                     f"chunk, {t['compile_eval_s']:.0f} s evaluation); evaluation took {t['eval_s']:.0f} s")
+    lines.append(f"run directory: {result.run_dir}")
+    return "\n".join(lines)

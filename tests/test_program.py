@@ -1,0 +1,127 @@
+"""The compiled program, replay and host loop on a tiny cartpole config (compiled once)."""
+
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hipjax
+from hipjax import checkpoint, replay as replay_lib, trainer as train_lib
+from hipjax.types import Transition
+
+
+def _transition(t, value, member):
+    return Transition(obs=jnp.full((t, 3), value, jnp.float32), action=jnp.full((t, 2), value, jnp.float32),
+                      reward=jnp.full((t,), value, jnp.float32), next_obs=jnp.full((t, 3), value + 0.5, jnp.float32),
+                      terminated=jnp.zeros((t,)), truncated=jnp.zeros((t,)), member=member)
+
+
+def test_ring_buffer_wraps_around():
+    r = replay_lib.init(2, 5, 3, 2)
+    for i in range(7):
+        r = replay_lib.add(r, _transition(2, float(i), jnp.array([4, 6], jnp.int32)))
+    assert int(r.index) == 2 and int(r.size) == 5
+    np.testing.assert_array_equal(r.data.reward[0], [5, 6, 2, 3, 4])  # 0 and 1 overwritten by 5 and 6
+    np.testing.assert_array_equal(r.data.next_obs[1, :, 0], [5.5, 6.5, 2.5, 3.5, 4.5])
+
+
+def test_sampling_draws_only_each_members_own_filled_slots():
+    r = replay_lib.init(3, 16, 3, 2)
+    for i in range(10):  # 10 of 16 slots filled; member m's value encodes m
+        member = jnp.array([0, 3, 7], jnp.int32)
+        r = replay_lib.add(r, _transition(3, float(i), member).replace(
+            obs=jnp.broadcast_to((member * 100 + i)[:, None], (3, 3)).astype(jnp.float32)))
+    batch = replay_lib.sample(r, jax.random.PRNGKey(0), 512)
+    assert batch.obs.shape == (3, 512, 3)
+    for row, m in enumerate([0, 3, 7]):
+        assert np.all(np.asarray(batch.member[row]) == m)
+        slots = np.asarray(batch.obs[row, :, 0]) - m * 100
+        assert slots.min() >= 0 and slots.max() <= 9      # never an empty slot
+        assert len(np.unique(slots)) == 10                # every filled slot reachable
+
+
+TINY = hipjax.Config(
+    env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), steps=40, chunk_steps=20,
+    eval_every=20, checkpoint_every=20, warmup_steps=10, batch_size=8, replay_capacity=32, seeds=2,
+    eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
+
+
+@pytest.fixture(scope="module")
+def program():
+    return train_lib.build(TINY)
+
+
+def _leaves(state):
+    return [np.asarray(x) for x in jax.tree.leaves(jax.device_get(state))]
+
+
+def test_resume_reaches_the_same_state_as_an_uninterrupted_run(program, tmp_path):
+    straight = hipjax.train(dataclasses.replace(TINY, out=str(tmp_path / "a")), progress=False, program=program)
+    first = hipjax.train(dataclasses.replace(TINY, steps=20, out=str(tmp_path / "b")), progress=False, program=program)
+    assert int(first.state.step) == 20
+    resumed = hipjax.train(dataclasses.replace(TINY, out=str(tmp_path / "b")), resume=True, progress=False,
+                           program=program)
+    assert int(resumed.state.step) == 40
+    # The replay wrapped (40 steps > capacity 32), episodes were truncated (length 25), and
+    # updates ran, so equality covers buffer, simulators, RNG, optimiser and parameters.
+    assert int(resumed.state.seeds.replay.size[0]) == 32
+    for a, b in zip(_leaves(straight.state), _leaves(resumed.state)):
+        np.testing.assert_array_equal(a, b)
+    assert resumed.evaluations[-1]["returns"] == straight.evaluations[-1]["returns"]
+    # Metrics and evaluations were written for each chunk.
+    assert len(hipjax.logging.read(str(tmp_path / "a"), "metrics")) == 2
+    assert os.path.exists(tmp_path / "a" / "metrics.csv")
+
+
+def test_warmup_acts_randomly_and_does_not_update(program, tmp_path):
+    result = hipjax.train(dataclasses.replace(TINY, out=str(tmp_path / "w")), progress=False, program=program)
+    assert result.metrics[0]["updates"] == 10 and result.metrics[1]["updates"] == 20
+
+
+def test_checkpoint_of_another_config_is_refused_and_kept(program, tmp_path):
+    run = str(tmp_path / "c")
+    hipjax.train(dataclasses.replace(TINY, steps=20, out=run), progress=False, program=program)
+    other = hipjax.replace(TINY, out=run, batch_size=16, **{"sac.actor_lr": 3e-4})
+    with pytest.raises(checkpoint.CheckpointMismatch, match="batch_size: 8 != 16") as err:
+        hipjax.train(other, resume=True, progress=False)
+    assert "sac.actor_lr" in str(err.value)
+    assert checkpoint.manager(run).latest_step() == 20
+    with pytest.raises(FileExistsError, match="--resume"):
+        hipjax.train(dataclasses.replace(TINY, out=run), progress=False, program=program)
+
+
+def test_non_finite_training_stops_with_a_clear_message_and_keeps_the_checkpoint(program, tmp_path):
+    run = str(tmp_path / "n")
+    hipjax.train(dataclasses.replace(TINY, steps=20, out=run), progress=False, program=program)
+    # Poison the saved parameters as a diverged update would, then resume.
+    mgr = checkpoint.manager(run)
+    state = checkpoint.restore(mgr, program.init(jax.random.PRNGKey(0)), TINY)
+    poisoned = state.replace(seeds=state.seeds.replace(agent=jax.tree.map(
+        lambda x: x * jnp.nan if jnp.issubdtype(x.dtype, jnp.floating) else x, state.seeds.agent)))
+    import shutil
+    shutil.rmtree(os.path.join(run, "checkpoints"))
+    mgr = checkpoint.manager(run)
+    checkpoint.save(mgr, poisoned, dataclasses.replace(TINY, out=run))
+    with pytest.raises(hipjax.TrainingDiverged, match="non-finite"):
+        hipjax.train(dataclasses.replace(TINY, out=run), resume=True, progress=False, program=program)
+    assert checkpoint.manager(run).latest_step() == 20
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (dict(algo="ppo"), "algo"), (dict(steps=0), "steps"), (dict(batch_size=64, replay_capacity=32), "batch_size"),
+    (dict(update="sometimes"), "update"), (dict(eval_every=30), "eval_every"),
+    ({"sac.discount": 1.5}, "discount"), ({"sac.hidden": (0,)}, "sac.hidden"),
+    ({"env.sticky_p": -0.1}, "sticky_p"), ({"env.name": "walker_fly"}, "env.name"),
+    ({"env.train_members": (1, 1)}, "env.train_members"),
+])
+def test_config_validation_names_the_field(overrides, field):
+    with pytest.raises(ValueError, match=f"config field '{field}'"):
+        hipjax.replace(TINY, **overrides)
+
+
+def test_unknown_family_lists_the_known_ones():
+    with pytest.raises(ValueError, match="walker_run_v1"):
+        hipjax.EnvConfig(name="walker_fly")

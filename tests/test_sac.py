@@ -1,0 +1,236 @@
+"""SAC pieces against hand computations and numerical references, and the update's schedule."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from hipjax import losses
+from hipjax.agents import sac
+from hipjax.config import SACConfig
+from hipjax.networks import MLP, TanhGaussianActor, TwinCritic
+from hipjax.types import Transition
+
+OBS, ACT, T, B = 4, 2, 2, 8
+# Distinct periods so a swapped schedule fails: step 2 trains the actor only, step 3 moves the target only.
+CFG = SACConfig(hidden=(32, 32), actor_update_period=2, target_update_period=3)
+
+
+def _tree_equal(a, b):
+    return all(jax.tree.leaves(jax.tree.map(lambda x, y: bool(jnp.array_equal(x, y)), a, b)))
+
+
+@pytest.fixture(scope="module")
+def init():
+    return jax.jit(lambda key: sac.init(key, OBS, ACT, CFG))
+
+
+@pytest.fixture(scope="module")
+def agent(init):
+    return init(jax.random.PRNGKey(0))
+
+
+@pytest.fixture(scope="module")
+def update():
+    return jax.jit(lambda agent, batch, key: sac.update(agent, CFG, batch, key))
+
+
+@pytest.fixture(scope="module")
+def batch():
+    k = jax.random.split(jax.random.PRNGKey(1), 4)
+    return Transition(obs=jax.random.normal(k[0], (T, B, OBS)),
+                      action=jax.random.uniform(k[1], (T, B, ACT), minval=-1, maxval=1),
+                      reward=jax.random.normal(k[2], (T, B)),
+                      next_obs=jax.random.normal(k[3], (T, B, OBS)),
+                      terminated=jnp.zeros((T, B)), truncated=jnp.zeros((T, B)),
+                      member=jnp.broadcast_to(jnp.arange(T, dtype=jnp.int32)[:, None], (T, B)))
+
+
+def _at_step(agent, step):
+    return agent.replace(step=jnp.int32(step))
+
+
+# -- losses -------------------------------------------------------------------------------------
+
+def test_soft_bellman_target_by_hand():
+    target = losses.soft_bellman_target(
+        reward=jnp.array([1.0, 2.0, -0.5]), terminated=jnp.array([0.0, 1.0, 0.0]),
+        next_q1=jnp.array([3.0, 5.0, -1.0]), next_q2=jnp.array([4.0, 2.0, -2.0]),
+        next_log_prob=jnp.array([-1.0, 7.0, 0.5]), alpha=0.2, discount=0.9)
+    # row 0: min is q1, 1 + .9(3 + .2); row 1: terminated, reward only; row 2: min is q2, -.5 + .9(-2 - .1)
+    np.testing.assert_allclose(target, [3.88, 2.0, -2.39], rtol=1e-6)
+
+
+def test_tanh_gaussian_density_1d_against_change_of_variables():
+    mean, std, h = 0.3, np.exp(-0.5), 1e-4
+    x = np.array([-0.95, -0.5, 0.0, 0.4, 0.9, 0.99])
+    cdf = lambda a: norm.cdf(np.arctanh(a), mean, std)
+    density = (cdf(x + h) - cdf(x)) / h
+    u = jnp.arctanh(jnp.asarray(x + h / 2, jnp.float32))[:, None]
+    log_prob = losses.tanh_gaussian_log_prob(u, jnp.full_like(u, mean), jnp.full_like(u, -0.5))
+    np.testing.assert_allclose(np.exp(log_prob), density, rtol=1e-3)
+
+
+def test_tanh_gaussian_log_prob_multi_d_against_naive_float64():
+    rng = np.random.default_rng(0)
+    mean = rng.normal(size=(6, 3))
+    log_std = rng.uniform(-2, 1, size=(6, 3))
+    u = np.clip(mean + np.exp(log_std) * rng.normal(size=(6, 3)), -6, 6)
+    naive = (norm.logpdf(u, mean, np.exp(log_std)) - np.log(1 - np.tanh(u) ** 2)).sum(-1)
+    got = losses.tanh_gaussian_log_prob(*(jnp.asarray(v, jnp.float32) for v in (u, mean, log_std)))
+    np.testing.assert_allclose(got, naive, rtol=1e-5, atol=1e-4)
+
+
+def test_tanh_correction_is_finite_where_the_naive_form_is_not():
+    u = jnp.array([[30.0, -30.0]])
+    got = losses.tanh_gaussian_log_prob(u, jnp.zeros_like(u), jnp.zeros_like(u))
+    # log(1 - tanh²u) = -2 log cosh u = 2(log 2 - |u|) to float64 precision at |u| = 30
+    expected = norm.logpdf([30.0, -30.0]).sum() - 2 * 2 * (np.log(2) - 30.0)
+    np.testing.assert_allclose(got, [expected], rtol=1e-6)
+
+
+def test_sample_is_reparameterised_and_consistent_with_log_prob():
+    key = jax.random.PRNGKey(3)
+    mean = jnp.array([[0.1, -2.0, 3.0]] * 4)
+    log_std = jnp.array([[-1.0, 0.5, -10.0]] * 4)
+    action, log_prob = losses.tanh_gaussian_sample_and_log_prob(key, mean, log_std)
+    noise = np.asarray(jax.random.normal(key, mean.shape), np.float64)
+    u = np.asarray(mean, np.float64) + np.exp(np.asarray(log_std, np.float64)) * noise
+    np.testing.assert_allclose(action, np.tanh(u), rtol=1e-6)
+    # Referenced to ε in float64: at std = e^-10, (u - mean)/std in float32 would be off by ~1e-3.
+    expected = (norm.logpdf(noise) - np.asarray(log_std, np.float64) - np.log(1 - np.tanh(u) ** 2)).sum(-1)
+    assert log_prob.shape == (4,)
+    np.testing.assert_allclose(log_prob, expected, rtol=1e-5)
+
+
+def test_polyak_is_exact():
+    target = {"a": jnp.array([0.0, 4.0, -8.0]), "b": {"c": jnp.array(2.0)}}
+    online = {"a": jnp.array([4.0, 0.0, 8.0]), "b": {"c": jnp.array(-2.0)}}
+    out = losses.polyak(target, online, 0.25)
+    np.testing.assert_array_equal(out["a"], [1.0, 3.0, -4.0])
+    np.testing.assert_array_equal(out["b"]["c"], 1.0)
+
+
+# -- networks and the loss functions (each test one jitted call: eager flax is slow here) ------
+
+def test_log_std_bounded_and_tanh_rescaled(agent):
+    actor = TanhGaussianActor(CFG.hidden, ACT, CFG.log_std_min, CFG.log_std_max)
+    raw = lambda x: MLP(CFG.hidden, 2 * ACT).apply({"params": agent.actor_params["params"]["MLP_0"]}, x)[:, ACT:]
+    x = jax.random.normal(jax.random.PRNGKey(1), (64, OBS))
+    scales = jnp.array([1.0, 1e6, -1e6, 1e30])[:, None, None]
+    log_std, raws = jax.jit(jax.vmap(lambda x: (actor.apply(agent.actor_params, x)[1], raw(x))))(scales * x)
+    assert bool(jnp.all((log_std >= CFG.log_std_min) & (log_std <= CFG.log_std_max)))
+    expected = CFG.log_std_min + 0.5 * (CFG.log_std_max - CFG.log_std_min) * (jnp.tanh(raws[0]) + 1)
+    np.testing.assert_allclose(log_std[0], expected, rtol=1e-6, atol=1e-6)
+
+
+def test_act_and_twin_heads(agent):
+    obs = jax.random.normal(jax.random.PRNGKey(2), (3, 5, OBS))
+    k1, k2 = jax.random.split(jax.random.PRNGKey(3))
+
+    @jax.jit
+    def run(agent):
+        mean, _ = TanhGaussianActor(CFG.hidden, ACT, CFG.log_std_min, CFG.log_std_max).apply(agent.actor_params, obs)
+        actions = [sac.act(agent, CFG, obs, k, det) for k, det in ((k1, True), (k2, True), (k1, False), (k2, False))]
+        return jnp.tanh(mean), actions, TwinCritic(CFG.hidden).apply(agent.critic_params, obs, actions[0])
+
+    tanh_mean, (d1, d2, a1, a2), (q1, q2) = run(agent)
+    np.testing.assert_allclose(d1, tanh_mean, rtol=1e-6)
+    np.testing.assert_array_equal(d1, d2)
+    assert a1.shape == (3, 5, ACT) and bool(jnp.all(jnp.abs(a1) <= 1)) and not bool(jnp.allclose(a1, a2))
+    assert q1.shape == q2.shape == (3, 5) and not bool(jnp.allclose(q1, q2))
+
+
+def test_loss_functions_read_the_right_parameters(init, agent, batch):
+    # A target critic unlike the online one, so reading the wrong one shows.
+    agent = agent.replace(target_critic_params=init(jax.random.PRNGKey(10)).critic_params)
+    obs, action, reward, next_obs = batch.obs[0], batch.action[0], batch.reward[0], batch.next_obs[0]
+    terminated = jnp.array([1.0, 0.0] * (B // 2))
+    key = jax.random.PRNGKey(11)
+
+    @jax.jit
+    def run(agent):
+        actor, critic = TanhGaussianActor(CFG.hidden, ACT, CFG.log_std_min, CFG.log_std_max), TwinCritic(CFG.hidden)
+        alpha = jnp.exp(agent.log_alpha)
+        sample = lambda x: losses.tanh_gaussian_sample_and_log_prob(key, *actor.apply(agent.actor_params, x))
+        next_action, next_log_prob = sample(next_obs)
+        next_q = jnp.minimum(*critic.apply(agent.target_critic_params, next_obs, next_action))
+        y = reward + CFG.discount * (1 - terminated) * (next_q - alpha * next_log_prob)
+        q1, q2 = critic.apply(agent.critic_params, obs, action)
+        new_action, log_prob = sample(obs)
+        q = jnp.minimum(*critic.apply(agent.critic_params, obs, new_action))
+        expected = (jnp.mean((q1 - y) ** 2) + jnp.mean((q2 - y) ** 2), jnp.mean((q1 + q2) / 2),
+                    jnp.mean(alpha * log_prob - q), log_prob)
+        got = (*sac.critic_loss_fn(agent.critic_params, agent, CFG, obs, action, reward, terminated, next_obs, key),
+               *sac.actor_loss_fn(agent.actor_params, agent, CFG, obs, key))
+        return expected, got
+
+    for e, g in zip(*run(agent)):
+        np.testing.assert_allclose(g, e, rtol=1e-5)
+
+
+def test_metrics_are_float32_scalars(agent, update, batch):
+    _, metrics = update(agent, batch, jax.random.PRNGKey(0))
+    assert set(metrics) == {"critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "entropy"}
+    assert all(m.shape == () and m.dtype == jnp.float32 and bool(jnp.isfinite(m)) for m in metrics.values())
+
+
+def test_target_moves_only_on_target_steps(agent, update, batch):
+    key = jax.random.PRNGKey(4)
+    still, _ = update(_at_step(agent, 2), batch, key)
+    assert _tree_equal(still.target_critic_params, agent.target_critic_params)
+    assert not _tree_equal(still.critic_params, agent.critic_params)
+    moved, _ = update(_at_step(agent, 3), batch, key)
+    assert not _tree_equal(moved.target_critic_params, agent.target_critic_params)
+    expected = losses.polyak(agent.target_critic_params, moved.critic_params, CFG.critic_tau)
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7),
+                 moved.target_critic_params, expected)
+    assert int(moved.step) == 4
+
+
+def test_actor_and_alpha_move_only_on_actor_steps(agent, update, batch):
+    key = jax.random.PRNGKey(5)
+    still, _ = update(_at_step(agent, 3), batch, key)
+    assert _tree_equal(still.actor_params, agent.actor_params)
+    assert _tree_equal(still.log_alpha, agent.log_alpha)
+    moved, metrics = update(_at_step(agent, 2), batch, key)
+    assert not _tree_equal(moved.actor_params, agent.actor_params)
+    # A first Adam step has size alpha_lr whatever the gradient's scale; α rises iff the entropy
+    # is below the target -|A|.
+    np.testing.assert_allclose(moved.log_alpha - agent.log_alpha,
+                               CFG.alpha_lr * np.sign(-ACT - metrics["entropy"]), rtol=1e-2)
+
+
+def test_critic_converges_to_constant_terminal_reward(agent, update, batch):
+    toy = batch.replace(reward=jnp.ones((T, B)), terminated=jnp.ones((T, B)))
+    losses_seen = []
+    current = agent
+    for key in jax.random.split(jax.random.PRNGKey(6), 500):
+        current, metrics = update(current, toy, key)
+        losses_seen.append(float(metrics["critic_loss"]))
+    q1, q2 = TwinCritic(CFG.hidden).apply(current.critic_params, toy.obs, toy.action)
+    np.testing.assert_allclose(q1, 1.0, atol=0.05)
+    np.testing.assert_allclose(q2, 1.0, atol=0.05)
+    assert losses_seen[-1] < 1e-2 * losses_seen[0]
+
+
+def test_truncation_is_ignored_termination_is_not(agent, update, batch):
+    key = jax.random.PRNGKey(7)
+    base, base_metrics = update(agent, batch, key)
+    truncated, truncated_metrics = update(agent, batch.replace(truncated=jnp.ones((T, B))), key)
+    assert _tree_equal(base_metrics, truncated_metrics)
+    assert _tree_equal(base.critic_params, truncated.critic_params)
+    _, terminated_metrics = update(agent, batch.replace(terminated=jnp.ones((T, B))), key)
+    assert float(terminated_metrics["critic_loss"]) != float(base_metrics["critic_loss"])
+
+
+def test_vmapped_update_matches_per_seed(init, update, batch):
+    # One actor step and one target step in the same batched call: each cond becomes a select.
+    seeds = [_at_step(init(jax.random.PRNGKey(8 + i)), 2 + i) for i in range(2)]
+    agents = jax.tree.map(lambda *x: jnp.stack(x), *seeds)
+    keys = jax.random.split(jax.random.PRNGKey(9), 2)
+    batched, _ = jax.vmap(update, in_axes=(0, None, 0))(agents, batch, keys)
+    for i, seed in enumerate(seeds):
+        single, _ = update(seed, batch, keys[i])
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x[i], y, rtol=1e-5, atol=1e-6), batched, single)
