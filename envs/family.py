@@ -137,6 +137,9 @@ class Family:
         # Reset reads sizes and joint ranges from the CPU model; identical across members.
         self._task._mj_model = self.mj_models[0]
         models = [mjx.put_model(m, impl="jax") for m in self.mj_models]
+        # ... and so does anything traced outside `_with_model` (obs_size below): the task's own
+        # mjx model must agree with that CPU model (contact counts, e.g. with fidelity="dmc").
+        self._task._mjx_model = models[0]
         self.model, self.model_axes, self.differing_fields = stack_models(models)
         self.action_size = int(self._task.action_size)
         self.obs_size = int(np.prod(jax.eval_shape(self._task.reset, jax.random.key(0)).obs.shape))

@@ -48,6 +48,9 @@ TASKS = {
 }
 
 
+_COUNT = {"body": "nbody", "geom": "ngeom", "joint": "njnt"}
+
+
 def build(family, fidelity: str) -> envs.Family:
     options = dict(fidelity=fidelity, auto_reset=False, episode_length=10 ** 6)
     if isinstance(family, str):
@@ -85,7 +88,10 @@ def mjx_rollout(fam: envs.Family, k: int, keys, qpos, qvel, actions):
     return [np.asarray(x, np.float64) for x in run(keys, qpos, qvel, actions)]
 
 
-def dmc_rollout(domain: str, task: str, qpos, qvel, actions):
+def dmc_rollout(domain: str, task: str, qpos, qvel, actions, round_to_float32: bool = False):
+    """dm_control from each (qpos, qvel) under the actions. round_to_float32: after every control
+    step, store qpos and qvel as float32 values (then `forward`), a float64 simulation that loses
+    float32's precision once per step."""
     from dm_control import suite
 
     env = suite.load(domain, task)
@@ -103,6 +109,10 @@ def dmc_rollout(domain: str, task: str, qpos, qvel, actions):
             r_i.append(ts.reward)
             p_i.append(physics.data.qpos.copy())
             v_i.append(physics.data.qvel.copy())
+            if round_to_float32:
+                physics.data.qpos[:] = physics.data.qpos.astype(np.float32)
+                physics.data.qvel[:] = physics.data.qvel.astype(np.float32)
+                physics.forward()
         obs.append(o_i), rew.append(r_i), qp.append(p_i), qv.append(v_i)
     tr = lambda x: np.swapaxes(np.asarray(x, np.float64), 0, 1)  # [N, T, ...] -> [T, N, ...]
     return tr(obs), tr(rew), tr(qp), tr(qv), env
@@ -136,7 +146,8 @@ def main(argv=None):
 
     rows, notes = [], []
     started = time.time()
-    for t_index, (label, (family, k, domain, task)) in enumerate(tasks.items()):
+    for label, (family, k, domain, task) in tasks.items():
+        t_index = list(TASKS).index(label)  # the same seeds with or without --only
         rng = np.random.default_rng(args.seed + t_index)
         keys = jax.random.split(jax.random.key(args.seed + t_index), N_ENVS)
         fams = {f: build(family, f) for f in envs.FIDELITIES}
@@ -151,16 +162,26 @@ def main(argv=None):
         ref = dmc_rollout(domain, task, qpos, qvel, actions)
         dmc_env = ref[-1]
         ref = ref[:4]
-        mj_ref = dmc_env.physics.model.ptr
+        mj_ref = dmc_env.physics.model._model  # the mujoco.MjModel
         mj_ours = fams["dmc"].mj_models[k]
-        for field in ("body_mass", "body_inertia", "geom_size", "geom_friction", "dof_damping"):
-            a, b = getattr(mj_ref, field), getattr(mj_ours, field)
-            if a.shape != b.shape or not np.allclose(a, b, atol=1e-9):
+        # Compare by name: Playground's finger has an extra (massless, mocap) target body.
+        for field, kind in (("body_mass", "body"), ("body_inertia", "body"), ("geom_size", "geom"),
+                            ("geom_friction", "geom"), ("dof_damping", "joint")):  # 1 dof per joint here
+            ids = [getattr(mj_ours, kind)(getattr(mj_ref, kind)(i).name).id
+                   for i in range(getattr(mj_ref, _COUNT[kind]))]
+            if not np.allclose(getattr(mj_ref, field), getattr(mj_ours, field)[ids], atol=1e-9):
                 notes.append(f"{label}: compiled `{field}` differs from dm_control's")
+        for option in ("timestep", "integrator", "cone", "solver", "iterations", "ls_iterations",
+                       "tolerance", "disableflags", "enableflags"):
+            theirs, ours = getattr(mj_ref.opt, option), getattr(mj_ours.opt, option)
+            if theirs != ours:
+                notes.append(f"{label}: dmc `opt.{option}` is {ours}, dm_control's {theirs}")
         perturbed = qvel + CHAOS_EPS * np.random.default_rng(99).choice([-1.0, 1.0], qvel.shape)
         floor = dmc_rollout(domain, task, qpos, perturbed, actions)[:4]
+        rounded = dmc_rollout(domain, task, qpos, qvel, actions, round_to_float32=True)[:4]
         dmc_s = time.time() - t0
         rows.append((label, "dm_control ±1e-6", compare(ref, floor), dmc_s))
+        rows.append((label, "dm_control f32 state", compare(ref, rounded), dmc_s))
         for fidelity, fam in fams.items():
             t0 = time.time()
             out = mjx_rollout(fam, k, keys, jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32),
@@ -185,8 +206,10 @@ def main(argv=None):
         f"(`suite.load`), the same uniform random actions for {N_STEPS} control steps. Errors are "
         "absolute, over all envs and observation entries. `state` is max |Δqpos|, |Δqvel| after one "
         "step. `return` is the mean |Δ(sum of 100 rewards)| next to the mean dm_control return. "
-        f"The `dm_control ±1e-6` row is dm_control against itself with qvel nudged by {CHAOS_EPS:g}: "
-        "the chaos floor for the 10/100-step columns.",
+        f"Two reference rows show how far any tiny difference grows (the chaos floor of the 10/100-step "
+        f"columns): `dm_control ±1e-6` is dm_control against itself with the initial qvel nudged by "
+        f"{CHAOS_EPS:g}; `dm_control f32 state` stores qpos and qvel as float32 after every control "
+        "step (float32 round-off injected once per step, as MJX suffers it on every operation).",
         "",
         "| task | vs dm_control | obs 1 step max | obs 1 step mean | reward 1 step max | reward 1 step mean "
         "| state 1 step max | obs 10 max | obs 10 mean | obs 100 max | obs 100 mean | return Δ (ref) | s |",

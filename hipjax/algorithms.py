@@ -18,6 +18,7 @@ class Algorithm(NamedTuple):
     init: Callable[..., Any]
     act: Callable[..., Any]
     update: Callable[..., Any]
+    parts: Any = None   # the model parts (φ, ψ, T, R) of agents that have them, for evaluations
 
 
 def make(config, obs_size: int, action_size: int, train_members: tuple[int, ...]) -> Algorithm:

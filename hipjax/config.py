@@ -175,6 +175,8 @@ class Config:
                  f"({self.batch_size}) cannot exceed replay_capacity ({self.replay_capacity})")
         _require(self.warmup_steps >= 1 or self.batch_size <= 1, "warmup_steps",
                  "must be >= 1 so the replay holds data before the first update")
+        _require(self.hipbmdp.pairing != "own_states" or self.update == "joint", "hipbmdp.pairing",
+                 "'own_states' pairs rows of a task-stratified batch and needs update='joint'")
         _require(self.eval_every % self.chunk_steps == 0, "eval_every",
                  f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.eval_every}")
         _require(self.checkpoint_every % self.chunk_steps == 0, "checkpoint_every",

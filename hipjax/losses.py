@@ -46,3 +46,34 @@ def soft_bellman_target(reward: jax.Array, terminated: jax.Array, next_q1: jax.A
 def polyak(target, online, tau):
     """tau·online + (1 - tau)·target, leaf by leaf."""
     return jax.tree.map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)
+
+
+def w2_diagonal_gaussians(mean1: jax.Array, std1: jax.Array, mean2: jax.Array, std2: jax.Array) -> jax.Array:
+    """2-Wasserstein distance between N(m1, diag σ1²) and N(m2, diag σ2²) over the last axis:
+    W2² = ‖m1 − m2‖² + ‖σ1 − σ2‖² (the general ‖Σ1^½ − Σ2^½‖_F² term for commuting covariances)."""
+    chex.assert_equal_shape([mean1, std1, mean2, std2])
+    sq = jnp.sum((mean1 - mean2) ** 2, axis=-1) + jnp.sum((std1 - std2) ** 2, axis=-1)
+    return _safe_sqrt(sq)
+
+
+def _safe_sqrt(x: jax.Array) -> jax.Array:
+    # sqrt has an infinite derivative at 0; a pair of equal embeddings must not produce NaN.
+    safe = jnp.where(x > 0, x, 1.0)
+    return jnp.where(x > 0, jnp.sqrt(safe), 0.0)
+
+
+def euclidean_distance(x: jax.Array, y: jax.Array) -> jax.Array:
+    return _safe_sqrt(jnp.sum((x - y) ** 2, axis=-1))
+
+
+def task_bisim_loss(theta1: jax.Array, theta2: jax.Array, w2: jax.Array) -> jax.Array:
+    """MSE(‖ψ(I1) − ψ(I2)‖₂, W2(T(·, ψ(I1)), T(·, ψ(I2)))) with the W2 term a fixed target: the
+    task embedding's distances are pulled towards the dynamics' distances, not the reverse."""
+    chex.assert_rank([theta1, theta2, w2], [2, 2, 1])
+    return jnp.mean((euclidean_distance(theta1, theta2) - jax.lax.stop_gradient(w2)) ** 2)
+
+
+def gaussian_nll(mean: jax.Array, std: jax.Array, target: jax.Array) -> jax.Array:
+    """Mean over samples of the diagonal Gaussian negative log-likelihood (constant dropped)."""
+    chex.assert_equal_shape([mean, std, target])
+    return jnp.mean(jnp.sum(0.5 * ((target - mean) / std) ** 2 + jnp.log(std), axis=-1))

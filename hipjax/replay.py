@@ -22,18 +22,20 @@ class Replay:
         return self.data.reward.shape[1]
 
 
-def init(num_members: int, capacity: int, obs_size: int, action_size: int) -> Replay:
-    t, c = num_members, capacity
+def init(num_members: int, capacity: int, obs_size: int, action_size: int, batch_shape=()) -> Replay:
+    """An empty buffer; `batch_shape` prefixes every leaf (e.g. (seeds,))."""
+    tc = tuple(batch_shape) + (num_members, capacity)
     data = Transition(
-        obs=jnp.zeros((t, c, obs_size), jnp.float32),
-        action=jnp.zeros((t, c, action_size), jnp.float32),
-        reward=jnp.zeros((t, c), jnp.float32),
-        next_obs=jnp.zeros((t, c, obs_size), jnp.float32),
-        terminated=jnp.zeros((t, c), jnp.float32),
-        truncated=jnp.zeros((t, c), jnp.float32),
-        member=jnp.zeros((t, c), jnp.int32),
+        obs=jnp.zeros(tc + (obs_size,), jnp.float32),
+        action=jnp.zeros(tc + (action_size,), jnp.float32),
+        reward=jnp.zeros(tc, jnp.float32),
+        next_obs=jnp.zeros(tc + (obs_size,), jnp.float32),
+        terminated=jnp.zeros(tc, jnp.float32),
+        truncated=jnp.zeros(tc, jnp.float32),
+        member=jnp.zeros(tc, jnp.int32),
     )
-    return Replay(data=data, index=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+    scalar = jnp.zeros(tuple(batch_shape), jnp.int32)
+    return Replay(data=data, index=scalar, size=scalar)
 
 
 def add(replay: Replay, transition: Transition) -> Replay:
