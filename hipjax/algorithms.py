@@ -37,4 +37,12 @@ def make(config, obs_size: int, action_size: int, train_members: tuple[int, ...]
         from hipjax.agents import hipbmdp
 
         return hipbmdp.algorithm(config, obs_size, action_size, train_members)
+    if name in ("pcgrad", "gradnorm"):
+        from hipjax.agents import baselines
+
+        return baselines.algorithm(config, obs_size, action_size, train_members)
+    if name == "distral":
+        from hipjax.agents import distral
+
+        return distral.algorithm(config, obs_size, action_size, train_members)
     raise ValueError(f"unknown algorithm {name!r}")

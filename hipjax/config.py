@@ -10,12 +10,19 @@ import dataclasses
 import json
 from typing import Any, Optional
 
-ALGOS = ("sac", "hipbmdp", "hipbmdp_nobisim", "deepmdp")
+ALGOS = ("sac", "hipbmdp", "hipbmdp_nobisim", "deepmdp", "pcgrad", "gradnorm", "distral")
+# Baselines whose gradient combiners need every task's rows in one batch.
+JOINT_ONLY_ALGOS = ("pcgrad", "gradnorm")
 UPDATE_SCHEDULES = ("per_task", "joint")
 
 # The task-bisimulation weight α_ψ per family (paper's table; the code used 0.01 throughout).
 ALPHA_PSI = {
     "finger_spin": 0.1, "cheetah_run": 0.1, "walker_run_v0": 1.0, "walker_run_v1": 0.01,
+}
+
+# Distral's α per family (paper's table); other families 0.01.
+DISTRAL_ALPHA = {
+    "finger_spin": 0.05, "cheetah_run": 0.01, "walker_run_v0": 0.05, "walker_run_v1": 0.01,
 }
 
 
@@ -138,6 +145,38 @@ class HiPBMDPConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """The multi-task baselines' knobs (pcgrad, gradnorm, distral); their SAC is `sac`'s."""
+
+    pcgrad_mode: str = "one"        # "one" random other task per update (paper) or "all" (PCGrad's)
+    gradnorm_alpha: float = 1.0     # asymmetry α
+    gradnorm_lr: float = 1e-6       # Adam on the task weights
+    gradnorm_min_weight: float = 1e-3  # weights clamped below here, then renormalised to sum to T
+    gradnorm_reference: str = "initial"  # loss ratio against L_i(0) ("initial") or the last update's ("previous", mtrl's code)
+    distral_alpha: Optional[float] = None  # None: the family's value (DISTRAL_ALPHA), else 0.01
+    distral_kl: str = "central_to_task"    # π0's loss: KL(π0‖π_i) (mtrl's code) or "task_to_central" KL(π_i‖π0) (Distral paper)
+    distral_regularise_actor: bool = False  # task actor also minimises -α_d log π0 + α_d log π_i (mtrl: plain SAC actor loss)
+    distral_eval_policy: str = "task"  # deterministic acting on training members: π_i ("task") or π0 ("central", mtrl's)
+
+    def __post_init__(self):
+        _require(self.pcgrad_mode in ("one", "all"), "baselines.pcgrad_mode",
+                 f"must be 'one' or 'all', got {self.pcgrad_mode!r}")
+        _in_range(self, "gradnorm_alpha", 0.0, float("inf"), hi_open=True)
+        _in_range(self, "gradnorm_lr", 0.0, float("inf"), lo_open=True, hi_open=True)
+        _in_range(self, "gradnorm_min_weight", 0.0, 1.0, lo_open=True)
+        _require(self.gradnorm_reference in ("initial", "previous"), "baselines.gradnorm_reference",
+                 f"must be 'initial' or 'previous', got {self.gradnorm_reference!r}")
+        if self.distral_alpha is not None:
+            _in_range(self, "distral_alpha", 0.0, float("inf"), hi_open=True)
+        _require(self.distral_kl in ("central_to_task", "task_to_central"), "baselines.distral_kl",
+                 f"must be 'central_to_task' or 'task_to_central', got {self.distral_kl!r}")
+        _require(isinstance(self.distral_regularise_actor, bool), "baselines.distral_regularise_actor",
+                 f"must be a bool, got {self.distral_regularise_actor!r}")
+        _require(self.distral_eval_policy in ("task", "central"), "baselines.distral_eval_policy",
+                 f"must be 'task' or 'central', got {self.distral_eval_policy!r}")
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """One run: `steps` loop steps, each stepping every training member once."""
 
@@ -159,6 +198,7 @@ class Config:
     tensorboard: bool = False
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
     hipbmdp: HiPBMDPConfig = dataclasses.field(default_factory=HiPBMDPConfig)
+    baselines: BaselineConfig = dataclasses.field(default_factory=BaselineConfig)
 
     def __post_init__(self):
         if isinstance(self.env, str):
@@ -177,6 +217,8 @@ class Config:
                  "must be >= 1 so the replay holds data before the first update")
         _require(self.hipbmdp.pairing != "own_states" or self.update == "joint", "hipbmdp.pairing",
                  "'own_states' pairs rows of a task-stratified batch and needs update='joint'")
+        _require(self.algo not in JOINT_ONLY_ALGOS or self.update == "joint", "update",
+                 f"{self.algo} combines per-task gradients of one task-stratified batch and needs update='joint'")
         _require(self.eval_every % self.chunk_steps == 0, "eval_every",
                  f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.eval_every}")
         _require(self.checkpoint_every % self.chunk_steps == 0, "checkpoint_every",
@@ -237,7 +279,7 @@ def _from_dict(cls, data: dict):
     return cls(**kwargs)
 
 
-_SUBCONFIGS = {"env": EnvConfig, "sac": SACConfig, "hipbmdp": HiPBMDPConfig}
+_SUBCONFIGS = {"env": EnvConfig, "sac": SACConfig, "hipbmdp": HiPBMDPConfig, "baselines": BaselineConfig}
 
 
 def _dataclass_type(field) -> Any:

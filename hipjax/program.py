@@ -18,7 +18,7 @@ import numpy as np
 from flax import struct
 
 import envs
-from hipjax import algorithms, replay as replay_lib
+from hipjax import algorithms, evaluate as evaluate_lib, replay as replay_lib
 from hipjax.config import Config
 from hipjax.types import Transition
 
@@ -153,16 +153,15 @@ class Program:
         return TrainState(step=step, seeds=seeds), summary
 
     # -- evaluation ---------------------------------------------------------------------------
-    def _evaluate_seed(self, agent, key):
+    def _returns(self, act, key):
+        """Mean return per member [M] of `eval_episodes` episodes under act(obs, member, key)."""
         fam, cfg = self.family, self.config
-        members = np.arange(len(fam.members))
         k_reset, k_act = jax.random.split(key)
-        state = fam.reset_members(fam.model, k_reset, members, cfg.eval_episodes)   # [M, N]
+        state = fam.reset_members(fam.model, k_reset, np.arange(len(fam.members)), cfg.eval_episodes)
 
         def body(carry, k):
             state, total, alive = carry
-            action = self.algo.act(agent, state.obs, state.member, k, True)
-            state = fam.step_members(fam.model, state, action)
+            state = fam.step_members(fam.model, state, act(state.obs, state.member, k))
             total = total + jnp.where(alive, state.reward, 0.0)
             alive = alive & ~(state.terminated | state.truncated)
             return (state, total, alive), None
@@ -170,9 +169,29 @@ class Program:
         zeros = jnp.zeros(state.t.shape, jnp.float32)
         (_, total, _), _ = jax.lax.scan(body, (state, zeros, jnp.ones(state.t.shape, bool)),
                                         jax.random.split(k_act, fam.episode_length))
-        return total.mean(axis=1)                              # [M]: mean return per member
+        return total.mean(axis=1)
 
-    def _evaluate(self, state: TrainState) -> jax.Array:
-        """Mean deterministic-policy return per seed and member, [S, 8]."""
+    def _evaluate_seed(self, agent, key):
+        k_zero, k_collect, k_few = jax.random.split(key, 3)
+        act = lambda obs, member, k: self.algo.act(agent, obs, member, k, True)
+        out = {"returns": self._returns(act, k_zero)}
+        parts = self.algo.parts
+        if parts is None or not parts.uses_task_encoder:
+            return out
+        h = self.config.hipbmdp
+        horizon = max(evaluate_lib.HORIZONS)
+        sample = lambda obs, member, k: self.algo.act(agent, obs, member, k, False)
+        obs, action, reward = evaluate_lib.collect(self.family, self.family.model, sample, k_collect,
+                                                   h.fewshot_transitions + horizon)
+        k = h.fewshot_transitions
+        theta, curves = evaluate_lib.adapt_theta(
+            parts, agent, parts.theta_table(agent), obs[:k + 1], action[:k], reward[:k],
+            obs[k:], action[k:], h.fewshot_steps, h.fewshot_lr)
+        adapted = lambda obs, member, k: parts.act(agent, obs, member, k, True, theta_table=theta)
+        return {**out, "fewshot_returns": self._returns(adapted, k_few), **curves}
+
+    def _evaluate(self, state: TrainState) -> dict:
+        """Per seed: deterministic-policy return per member [S, 8] (zero-shot θ for held-out
+        members); for agents with ψ also few-shot returns and model-error curves."""
         keys = jax.vmap(lambda k: jax.random.fold_in(k, state.step))(state.seeds.key)
         return jax.vmap(self._evaluate_seed)(state.seeds.agent, keys)

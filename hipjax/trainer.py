@@ -42,6 +42,23 @@ def split_returns(returns: np.ndarray, split: dict) -> dict:
     return out
 
 
+def evaluation_record(step: int, out: dict, split: dict) -> dict:
+    """Per seed and member as computed; per split averaged over members, then over seeds."""
+    returns = np.asarray(out["returns"])
+    ev = {"step": step, "returns": returns.tolist(), "member_mean": returns.mean(0).tolist(),
+          "split": split_returns(returns, split)}
+    if "fewshot_returns" in out:
+        few = np.asarray(out["fewshot_returns"])
+        ev["fewshot"] = {"returns": few.tolist(), "split": split_returns(few, split)}
+        ev["model_error"] = {}
+        for key, curve in out.items():
+            if key.startswith("model_error_"):
+                curve = np.asarray(curve)                     # [S, steps + 1, 8]
+                ev["model_error"][key[len("model_error_"):]] = {
+                    name: curve[:, :, list(members)].mean(2).tolist() for name, members in split.items()}
+    return ev
+
+
 def default_run_dir(config: Config) -> str:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     return os.path.join("runs", f"{config.env.name}-{config.algo}-{stamp}")
@@ -116,10 +133,8 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                       "last_return": np.nanmean(summary["last_return"], axis=0) if np.isfinite(summary["last_return"]).any() else None}
             if step % config.eval_every == 0 or step == config.steps:
                 t0 = time.perf_counter()
-                returns = np.asarray(jax.device_get(evaluate(state)))
+                ev = evaluation_record(step, jax.device_get(evaluate(state)), family.split)
                 eval_time += time.perf_counter() - t0
-                ev = {"step": step, "returns": returns.tolist(),
-                      "member_mean": returns.mean(0).tolist(), "split": split_returns(returns, family.split)}
                 log.write("eval", ev)
                 evals.append(ev)
                 record["eval"] = {k: v["mean"] for k, v in ev["split"].items()}

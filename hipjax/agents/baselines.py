@@ -1,0 +1,143 @@
+"""PCGrad and GradNorm baselines: the multi-task SAC of `agents.sac` (twin critics, tanh-Gaussian
+actor, one learned temperature) whose critic and actor gradients are per-task gradients
+combined by `hipjax.optim`.
+
+    pcgrad    each task's gradient projected against conflicting other tasks' (one random partner
+              per update, the paper's variant; `baselines.pcgrad_mode="all"` for PCGrad's), mean
+    gradnorm  gradient of (1/T) Σ_i w_i L_i; weights learned by GradNorm at the last shared layer
+              (the output layer of the actor, of both critic heads), clamped and renormalised
+
+Like the SAC baseline (and mtrl's hipbmdp setup: no task encoder, no task info in actor or
+critic) the networks never see the member id. The batch must be task-stratified, [T, B] with
+row t holding only member t's transitions (update="joint"); task i's loss is the mean over its
+B rows, per-task gradients come from one `jax.vmap` over the rows. The critic and the actor
+each have their own combiner (GradNorm: their own weights), as in mtrl; the temperature's
+gradient is the plain mean over all T·B rows.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from hipjax import optim
+from hipjax.agents import sac
+from hipjax.algorithms import Algorithm
+from hipjax.config import Config
+from hipjax.types import Transition
+
+
+@struct.dataclass
+class CombinedSACState:
+    sac: sac.SACState
+    critic_weights: Any   # optim.GradNormState (gradnorm) or {} (pcgrad)
+    actor_weights: Any
+
+
+class Parts:
+    def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...]):
+        if config.algo not in ("pcgrad", "gradnorm"):
+            raise ValueError(f"baselines.Parts builds pcgrad or gradnorm, not {config.algo!r}")
+        self.kind, self.cfg, self.b = config.algo, config.sac, config.baselines
+        self.obs_size, self.action_size = obs_size, action_size
+        self.train_members = tuple(train_members)
+        self.num_tasks = len(self.train_members)
+
+    def init(self, key: jax.Array) -> CombinedSACState:
+        state = sac.init(key, self.obs_size, self.action_size, self.cfg)
+        if self.kind == "gradnorm":
+            weights = lambda: optim.gradnorm_init(self.num_tasks, self.b.gradnorm_lr)
+            return CombinedSACState(sac=state, critic_weights=weights(), actor_weights=weights())
+        return CombinedSACState(sac=state, critic_weights={}, actor_weights={})
+
+    def act(self, agent: CombinedSACState, obs, member, key, deterministic):
+        return sac.act(agent.sac, self.cfg, obs, key, deterministic)
+
+    # -- combining ------------------------------------------------------------------------------
+    def combine(self, per_task_grads, task_losses, weights, key):
+        """(gradient, new combiner state, metrics) from per-task gradients [T, ...]."""
+        if self.kind == "pcgrad":
+            grad, metrics = optim.pcgrad(per_task_grads, key, self.b.pcgrad_mode)
+            return grad, weights, metrics
+        grad = optim.gradnorm_combine(weights.weights, per_task_grads)
+        weights, metrics = optim.gradnorm_step(
+            weights, task_losses, optim.last_dense_layers(per_task_grads), alpha=self.b.gradnorm_alpha,
+            lr=self.b.gradnorm_lr, min_weight=self.b.gradnorm_min_weight, reference=self.b.gradnorm_reference)
+        return grad, weights, metrics
+
+    # -- update ---------------------------------------------------------------------------------
+    def update(self, agent: CombinedSACState, batch: Transition, key: jax.Array) -> tuple[CombinedSACState, dict]:
+        chex.assert_rank(batch.reward, 2)
+        chex.assert_tree_shape_prefix(batch, batch.reward.shape)
+        t = batch.reward.shape[0]
+        if self.kind == "gradnorm" and t != self.num_tasks:
+            raise ValueError(f"gradnorm needs the [T={self.num_tasks}, B] batch of update='joint', got T={t}")
+        cfg, s = self.cfg, agent.sac
+        k_critic, k_actor, k_comb_critic, k_comb_actor = jax.random.split(key, 4)
+
+        def task_critic_loss(params, row, k):
+            return sac.critic_loss_fn(params, s, cfg, row.obs, row.action, row.reward, row.terminated,
+                                      row.next_obs, k)
+
+        (critic_losses, q_means), grads = jax.vmap(
+            jax.value_and_grad(task_critic_loss, has_aux=True), in_axes=(None, 0, 0))(
+            s.critic_params, batch, jax.random.split(k_critic, t))
+        grad, critic_weights, critic_metrics = self.combine(grads, critic_losses, agent.critic_weights, k_comb_critic)
+        _, critic_opt, _ = sac._optimizers(cfg)
+        updates, critic_opt_state = critic_opt.update(grad, s.critic_opt_state, s.critic_params)
+        s = s.replace(critic_params=optax.apply_updates(s.critic_params, updates), critic_opt_state=critic_opt_state)
+
+        s, actor_weights, actor_metrics = self._actor_and_alpha_step(s, agent.actor_weights, batch.obs,
+                                                                     k_actor, k_comb_actor)
+        s = sac.target_step(s, cfg).replace(step=s.step + 1)
+        metrics = {"critic_loss": jnp.mean(critic_losses), "q_mean": jnp.mean(q_means),
+                   "alpha": jnp.exp(s.log_alpha), **actor_metrics,
+                   **{f"critic_{k}": v for k, v in critic_metrics.items()}}
+        agent = CombinedSACState(sac=s, critic_weights=critic_weights, actor_weights=actor_weights)
+        return agent, jax.tree.map(lambda x: x.astype(jnp.float32), metrics)
+
+    def _actor_and_alpha_step(self, s: sac.SACState, weights, obs: jax.Array, key: jax.Array, comb_key: jax.Array):
+        """As `sac.actor_and_alpha_step` (periodic; evaluated only on other steps, so the metrics
+        mean the same every step) with the actor gradient combined across tasks."""
+        cfg = self.cfg
+        t = obs.shape[0]
+        target_entropy = -float(s.action_size)
+        keys = jax.random.split(key, t)
+
+        def compute(s):
+            (losses, log_prob), grads = jax.vmap(
+                jax.value_and_grad(sac.actor_loss_fn, has_aux=True), in_axes=(None, None, None, 0, 0))(
+                s.actor_params, s, cfg, obs, keys)
+            grad, new_weights, comb_metrics = self.combine(grads, losses, weights, comb_key)
+            log_prob = log_prob.reshape(-1)
+            metrics = {"actor_loss": jnp.mean(losses),
+                       "alpha_loss": sac.alpha_loss_fn(s.log_alpha, log_prob, target_entropy),
+                       "entropy": -jnp.mean(log_prob), **{f"actor_{k}": v for k, v in comb_metrics.items()}}
+            return grad, new_weights, log_prob, metrics
+
+        def learn(s):
+            actor_opt, _, alpha_opt = sac._optimizers(cfg)
+            grad, new_weights, log_prob, metrics = compute(s)
+            updates, actor_opt_state = actor_opt.update(grad, s.actor_opt_state, s.actor_params)
+            alpha_grad = jax.grad(sac.alpha_loss_fn)(s.log_alpha, log_prob, target_entropy)
+            alpha_update, alpha_opt_state = alpha_opt.update(alpha_grad, s.alpha_opt_state, s.log_alpha)
+            s = s.replace(actor_params=optax.apply_updates(s.actor_params, updates), actor_opt_state=actor_opt_state,
+                          log_alpha=optax.apply_updates(s.log_alpha, alpha_update), alpha_opt_state=alpha_opt_state)
+            return s, new_weights, metrics
+
+        def evaluate(s):
+            _, _, _, metrics = compute(s)
+            return s, weights, metrics
+
+        return jax.lax.cond(s.step % cfg.actor_update_period == 0, learn, evaluate, s)
+
+
+def algorithm(config: Config, obs_size: int, action_size: int, train_members) -> Algorithm:
+    parts = Parts(config, obs_size, action_size, train_members)
+    # No model parts (φ, ψ, T, R): `parts` stays None so evaluations skip the few-shot ones.
+    return Algorithm(name=config.algo, init=parts.init, act=parts.act, update=parts.update)

@@ -1,0 +1,232 @@
+"""Distral (Teh et al., 2017) as the paper's code (mtrl `agent/distral.py`) builds it on SAC: one
+SAC agent per training member (twin critics, actor, temperature: `agents.sac`'s networks, every
+leaf stacked on a leading [T] axis and vmapped, row t <-> train_members[t]) plus a distilled
+central policy π0 (same actor network, no member input).
+
+    task i's soft target  r + γ(1 - d)(min Q'_i(s', a') + α_d log π0(a'|s') − (α_d + α_i) log π_i(a'|s')),
+                          a' ~ π_i(·|s')   (mtrl: alpha/beta "from paper" with β = 1/(α_d + α_i),
+                          so the table's β = 1 never enters)
+    task i's actor        SAC's α_i log π_i − min Q_i (mtrl's); `baselines.distral_regularise_actor`
+                          adds the Distral terms: (α_i + α_d) log π_i − α_d log π0 − min Q_i
+    π0                    α_d · KL(π0 ‖ π_i) on task i's states, per action dimension between the
+                          Gaussians before the tanh (mtrl's loss; KL is invariant under the tanh
+                          bijection, so this is the KL of the squashed policies too);
+                          `distral_kl="task_to_central"` uses KL(π_i ‖ π0), the Distral paper's
+                          max-likelihood of task actions. One Adam step on the mean over the tasks
+                          whose actor stepped, whenever any did (mtrl steps π0 in each task's actor step).
+
+α_d per family: config.DISTRAL_ALPHA (finger 0.05, cheetah 0.01, walker-run v0 0.05, v1 0.01;
+else 0.01) unless `baselines.distral_alpha` is set.
+
+Acting: a member in train_members uses its own π_i; any other (held-out) member uses π0. With
+`distral_eval_policy="central"` deterministic acting (evaluation) uses π0 for every member, as
+mtrl's `select_action` did.
+
+An update batch is [N, B] with row n all one member's transitions: N = T under update="joint",
+N = 1 under "per_task"; each row is routed by its member id to that member's SAC, so only the
+rows present change.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+import envs
+from hipjax import losses
+from hipjax.agents import sac
+from hipjax.algorithms import Algorithm
+from hipjax.config import DISTRAL_ALPHA, Config
+from hipjax.networks import TanhGaussianActor
+from hipjax.types import Transition
+
+NUM_IDS = len(envs.MEMBERS)
+_HALF_LOG_2PI = 0.5 * np.log(2 * np.pi)
+
+
+def distral_alpha(config: Config) -> float:
+    if config.baselines.distral_alpha is not None:
+        return float(config.baselines.distral_alpha)
+    name = config.env.name
+    for key, value in DISTRAL_ALPHA.items():
+        if name == key or name.startswith(key):
+            return value
+    return 0.01
+
+
+def distral_target(reward: jax.Array, terminated: jax.Array, next_q1: jax.Array, next_q2: jax.Array,
+                   next_log_prob: jax.Array, next_log_prob_central: jax.Array, alpha: jax.Array,
+                   alpha_distral: float, discount: float) -> jax.Array:
+    """r + γ(1 - terminated)(min Q' + α_d log π0(a'|s') − (α_d + α) log π_i(a'|s'))."""
+    chex.assert_equal_shape([reward, terminated, next_q1, next_q2, next_log_prob, next_log_prob_central])
+    next_value = (jnp.minimum(next_q1, next_q2) + alpha_distral * next_log_prob_central
+                  - (alpha_distral + alpha) * next_log_prob)
+    return reward + discount * (1.0 - terminated) * next_value
+
+
+def gaussian_kl(mean_p: jax.Array, log_std_p: jax.Array, mean_q: jax.Array, log_std_q: jax.Array) -> jax.Array:
+    """KL(N(mean_p, σ_p²) ‖ N(mean_q, σ_q²)) of diagonal Gaussians, summed over the last axis."""
+    var_p, var_q = jnp.exp(2 * log_std_p), jnp.exp(2 * log_std_q)
+    return jnp.sum(log_std_q - log_std_p + (var_p + (mean_p - mean_q) ** 2) / (2 * var_q) - 0.5, axis=-1)
+
+
+def _sample(key: jax.Array, mean: jax.Array, log_std: jax.Array):
+    """(a = tanh(u), u, log π(a)) with u = mean + σ·ε; log π from ε itself, as `losses`."""
+    noise = jax.random.normal(key, mean.shape, mean.dtype)
+    u = mean + jnp.exp(log_std) * noise
+    log1m_tanh_sq = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    log_prob = jnp.sum(-0.5 * noise ** 2 - log_std - _HALF_LOG_2PI - log1m_tanh_sq, axis=-1)
+    return jnp.tanh(u), u, log_prob
+
+
+@struct.dataclass
+class DistralState:
+    tasks: sac.SACState       # every leaf [T, ...]; row t is train_members[t]'s SAC
+    central_params: Any       # π0
+    central_opt_state: Any
+
+
+class Parts:
+    def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...]):
+        self.cfg, self.b = config.sac, config.baselines
+        self.obs_size, self.action_size = obs_size, action_size
+        self.train_members = tuple(int(m) for m in train_members)
+        self.num_tasks = len(self.train_members)
+        self.alpha_distral = distral_alpha(config)
+        self.actor, self.critic = sac._networks(self.cfg, action_size)
+        self.central_opt = optax.adam(self.cfg.actor_lr)
+        table = np.full((NUM_IDS,), -1, np.int32)
+        table[list(self.train_members)] = np.arange(self.num_tasks)
+        self.row_of_member = table            # member id -> row, -1 for held-out members
+
+    def init(self, key: jax.Array) -> DistralState:
+        k_tasks, k_central = jax.random.split(key)
+        tasks = jax.vmap(lambda k: sac.init(k, self.obs_size, self.action_size, self.cfg))(
+            jax.random.split(k_tasks, self.num_tasks))
+        central = self.actor.init(k_central, jnp.zeros((1, self.obs_size)))
+        return DistralState(tasks=tasks, central_params=central, central_opt_state=self.central_opt.init(central))
+
+    # -- acting ---------------------------------------------------------------------------------
+    def act(self, agent: DistralState, obs: jax.Array, member: jax.Array, key: jax.Array, deterministic: bool):
+        """π_i for training members, π0 for held-out ones; obs [..., O], member [...]."""
+        row = jnp.asarray(self.row_of_member)[member]                              # [...]
+        mean_t, log_std_t = jax.vmap(lambda p: self.actor.apply(p, obs))(agent.tasks.actor_params)  # [T, ..., A]
+        onehot = jax.nn.one_hot(jnp.maximum(row, 0), self.num_tasks, dtype=mean_t.dtype)[..., None]  # [..., T, 1]
+        pick = lambda x: jnp.sum(jnp.moveaxis(x, 0, -2) * onehot, axis=-2)
+        mean0, log_std0 = self.actor.apply(agent.central_params, obs)
+        use_task = row >= 0
+        if deterministic and self.b.distral_eval_policy == "central":
+            use_task = jnp.zeros_like(use_task)
+        mean = jnp.where(use_task[..., None], pick(mean_t), mean0)
+        log_std = jnp.where(use_task[..., None], pick(log_std_t), log_std0)
+        if deterministic:
+            return jnp.tanh(mean)
+        return losses.tanh_gaussian_sample_and_log_prob(key, mean, log_std)[0]
+
+    # -- one task's SAC step --------------------------------------------------------------------
+    def critic_loss_fn(self, critic_params, s: sac.SACState, central_params, row: Transition, key: jax.Array):
+        """Twin-critic MSE to the Distral target; row leaves [B, ...]. Returns (loss, mean Q)."""
+        mean, log_std = self.actor.apply(s.actor_params, row.next_obs)
+        next_action, u, next_log_prob = _sample(key, mean, log_std)
+        next_log_prob_central = losses.tanh_gaussian_log_prob(u, *self.actor.apply(central_params, row.next_obs))
+        next_q1, next_q2 = self.critic.apply(s.target_critic_params, row.next_obs, next_action)
+        target = jax.lax.stop_gradient(distral_target(
+            row.reward, row.terminated, next_q1, next_q2, next_log_prob, next_log_prob_central,
+            jnp.exp(s.log_alpha), self.alpha_distral, self.cfg.discount))
+        q1, q2 = self.critic.apply(critic_params, row.obs, row.action)
+        return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2), 0.5 * jnp.mean(q1 + q2)
+
+    def actor_loss_fn(self, actor_params, s: sac.SACState, central_params, obs: jax.Array, key: jax.Array):
+        mean, log_std = self.actor.apply(actor_params, obs)
+        action, u, log_prob = _sample(key, mean, log_std)
+        q1, q2 = self.critic.apply(s.critic_params, obs, action)
+        alpha = jnp.exp(s.log_alpha)
+        loss = alpha * log_prob - jnp.minimum(q1, q2)
+        if self.b.distral_regularise_actor:
+            log_prob_central = losses.tanh_gaussian_log_prob(u, *self.actor.apply(central_params, obs))
+            loss = loss + self.alpha_distral * (log_prob - log_prob_central)
+        return jnp.mean(loss), log_prob
+
+    def distill_loss_fn(self, central_params, task_actor_params, obs: jax.Array):
+        """α_d · mean over states of KL between π0 and the (fixed) task policy."""
+        mean0, log_std0 = self.actor.apply(central_params, obs)
+        mean_i, log_std_i = jax.lax.stop_gradient(self.actor.apply(task_actor_params, obs))
+        if self.b.distral_kl == "central_to_task":
+            kl = gaussian_kl(mean0, log_std0, mean_i, log_std_i)
+        else:
+            kl = gaussian_kl(mean_i, log_std_i, mean0, log_std0)
+        return self.alpha_distral * jnp.mean(kl)
+
+    def task_update(self, s: sac.SACState, central_params, row: Transition, key: jax.Array):
+        """One SAC step of one task (unbatched SACState, row leaves [B, ...]); also returns π0's
+        distillation gradient on this task's states and whether the actor stepped."""
+        cfg = self.cfg
+        k_critic, k_actor = jax.random.split(key)
+        actor_opt, critic_opt, alpha_opt = sac._optimizers(cfg)
+        (critic_loss, q_mean), grads = jax.value_and_grad(self.critic_loss_fn, has_aux=True)(
+            s.critic_params, s, central_params, row, k_critic)
+        updates, critic_opt_state = critic_opt.update(grads, s.critic_opt_state, s.critic_params)
+        s = s.replace(critic_params=optax.apply_updates(s.critic_params, updates), critic_opt_state=critic_opt_state)
+
+        distill_loss, distill_grad = jax.value_and_grad(self.distill_loss_fn)(central_params, s.actor_params, row.obs)
+        target_entropy = -float(self.action_size)
+        learning = s.step % cfg.actor_update_period == 0
+
+        def metrics(actor_loss, log_prob):
+            return {"actor_loss": actor_loss, "alpha_loss": sac.alpha_loss_fn(s.log_alpha, log_prob, target_entropy),
+                    "entropy": -jnp.mean(log_prob)}
+
+        def learn(s):
+            (actor_loss, log_prob), g = jax.value_and_grad(self.actor_loss_fn, has_aux=True)(
+                s.actor_params, s, central_params, row.obs, k_actor)
+            upd, actor_opt_state = actor_opt.update(g, s.actor_opt_state, s.actor_params)
+            alpha_grad = jax.grad(sac.alpha_loss_fn)(s.log_alpha, log_prob, target_entropy)
+            alpha_upd, alpha_opt_state = alpha_opt.update(alpha_grad, s.alpha_opt_state, s.log_alpha)
+            s = s.replace(actor_params=optax.apply_updates(s.actor_params, upd), actor_opt_state=actor_opt_state,
+                          log_alpha=optax.apply_updates(s.log_alpha, alpha_upd), alpha_opt_state=alpha_opt_state)
+            return s, metrics(actor_loss, log_prob)
+
+        def evaluate(s):
+            return s, metrics(*self.actor_loss_fn(s.actor_params, s, central_params, row.obs, k_actor))
+
+        s, actor_metrics = jax.lax.cond(learning, learn, evaluate, s)
+        s = sac.target_step(s, cfg).replace(step=s.step + 1)
+        out = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(s.log_alpha),
+               "distill_loss": distill_loss, **actor_metrics}
+        return s, out, distill_grad, learning
+
+    # -- update ---------------------------------------------------------------------------------
+    def update(self, agent: DistralState, batch: Transition, key: jax.Array) -> tuple[DistralState, dict]:
+        chex.assert_rank(batch.reward, 2)
+        chex.assert_tree_shape_prefix(batch, batch.reward.shape)
+        n = batch.reward.shape[0]
+        rows = jnp.maximum(jnp.asarray(self.row_of_member)[batch.member[:, 0]], 0)   # [N]
+        sub = jax.tree.map(lambda x: x[rows], agent.tasks)
+        sub, metrics, distill_grads, learned = jax.vmap(self.task_update, in_axes=(0, None, 0, 0))(
+            sub, agent.central_params, batch, jax.random.split(key, n))
+        tasks = jax.tree.map(lambda full, part: full.at[rows].set(part), agent.tasks, sub)
+
+        mask = learned.astype(jnp.float32)
+        grad = jax.tree.map(lambda g: jnp.tensordot(mask, g, axes=1) / jnp.maximum(jnp.sum(mask), 1.0), distill_grads)
+
+        def step_central(args):
+            params, opt_state = args
+            upd, opt_state = self.central_opt.update(grad, opt_state, params)
+            return optax.apply_updates(params, upd), opt_state
+
+        central, central_opt_state = jax.lax.cond(jnp.any(learned), step_central, lambda a: a,
+                                                  (agent.central_params, agent.central_opt_state))
+        agent = DistralState(tasks=tasks, central_params=central, central_opt_state=central_opt_state)
+        return agent, jax.tree.map(lambda x: jnp.mean(x).astype(jnp.float32), metrics)
+
+
+def algorithm(config: Config, obs_size: int, action_size: int, train_members) -> Algorithm:
+    parts = Parts(config, obs_size, action_size, train_members)
+    # No model parts (φ, ψ, T, R): `parts` stays None so evaluations skip the few-shot ones.
+    return Algorithm(name=config.algo, init=parts.init, act=parts.act, update=parts.update)
