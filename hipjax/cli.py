@@ -87,12 +87,16 @@ def main(argv=None) -> int:
         from hipjax import plot
 
         plot.learning_curves([result.run_dir])
+        plot.model_error_curves([result.run_dir])
         print(train_lib.summary_text(result))
         return 0
     if args.command == "plot":
         from hipjax import plot
 
         for path in plot.learning_curves(args.run_dirs, args.out):
+            print(path)
+        error_out = args.out and args.out.replace(".png", "_model_error.png")
+        for path in plot.model_error_curves(args.run_dirs, error_out):
             print(path)
         return 0
     return 2

@@ -56,3 +56,40 @@ def learning_curves(run_dirs: list[str], out: str | None = None) -> list[str]:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return [out]
+
+
+def model_error_curves(run_dirs: list[str], out: str | None = None) -> list[str]:
+    """The last evaluation's latent model error against θ-adaptation steps, per held-out split
+    and horizon (k = 5, 100): mean ± standard error over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [(d, e[-1]) for d in run_dirs if (e := runlog.read(d, "eval")) and "model_error" in e[-1]]
+    if not runs:
+        return []
+    horizons = sorted(runs[0][1]["model_error"], key=lambda k: int(k[1:]))
+    splits = ("interpolation", "extrapolation")
+    fig, axes = plt.subplots(len(horizons), len(splits), figsize=(4.4 * len(splits), 3.0 * len(horizons)),
+                             squeeze=False)
+    for run_dir, ev in runs:
+        for row, horizon in enumerate(horizons):
+            for col, split in enumerate(splits):
+                curve = np.array(ev["model_error"][horizon][split])       # [S, steps + 1]
+                mean = curve.mean(0)
+                se = curve.std(0, ddof=1) / np.sqrt(len(curve)) if len(curve) > 1 else 0 * mean
+                ax = axes[row, col]
+                ax.plot(np.arange(len(mean)), mean, label=_label(run_dir))
+                ax.fill_between(np.arange(len(mean)), mean - se, mean + se, alpha=0.25)
+                ax.set_title(f"{split}, {horizon[1:]}-step unroll")
+                ax.set_xlabel("θ adaptation steps")
+                ax.grid(alpha=0.3)
+    for row in range(len(horizons)):
+        axes[row, 0].set_ylabel("latent error per step")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    out = out or os.path.join(run_dirs[0], "model_error.png")
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return [out]

@@ -75,18 +75,33 @@ def parts():
 
 
 @pytest.fixture(scope="module")
-def agents(parts):
-    return {name: jax.jit(p.init)(jax.random.PRNGKey(0)) for name, p in parts.items()}
+def agent(parts):
+    """One initial agent for every config whose parameters have the same shapes (alpha, zero,
+    nobisim, own): the comparisons start from literally the same agent."""
+    return jax.jit(parts["alpha"].init)(jax.random.PRNGKey(0))
 
 
 @pytest.fixture(scope="module")
 def updates(parts):
-    return {name: jax.jit(p.update) for name, p in parts.items()}
+    return {name: jax.jit(parts[name].update) for name in ("alpha", "zero", "nobisim")}
 
 
 @pytest.fixture(scope="module")
 def batch():
     return _make_batch(jax.random.PRNGKey(1))
+
+
+@pytest.fixture(scope="module")
+def warm_agent(updates, agent, batch):
+    """Two α_ψ = 0 updates in: Adam's moments are non-zero (its first step is ~lr·sign(g), which
+    would hide a changed gradient magnitude) and the next update trains actor and targets."""
+    return _run(updates["zero"], agent, batch, 2, seed=20)[0]
+
+
+@pytest.fixture(scope="module")
+def nll_model(parts):
+    p = parts["nll"]
+    return jax.jit(lambda key: _model_params(p.init(key)))(jax.random.PRNGKey(0))
 
 
 # -- 1. W2 of diagonal Gaussians ----------------------------------------------------------------
