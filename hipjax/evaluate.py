@@ -50,9 +50,13 @@ def k_step_error(parts, agent, theta, z, action, k: int):
     return jax.vmap(unroll)(starts).mean(0)
 
 
-def adapt_theta(parts, agent, theta0, obs, action, reward, eval_obs, eval_action, steps: int, lr: float):
+def adapt_theta(parts, agent, theta0, obs, action, reward, eval_obs, eval_action, steps: int, lr: float,
+                horizons=HORIZONS):
     """Fits θ per member on the model loss of its own transitions; returns the adapted θ [M, θ]
     and the model error after each of the `steps` (+ the start) for each horizon, [steps + 1, M]."""
+    if max(horizons) > eval_action.shape[0]:
+        raise ValueError(f"model-error horizons {horizons} need at least {max(horizons)} evaluation "
+                         f"transitions, got {eval_action.shape[0]}")
     h = parts.h
     z = parts.encoder.apply(agent.encoder_params, obs)                      # [K + 1, M, Z]
     z_eval = parts.encoder.apply(agent.encoder_params, eval_obs)
@@ -69,7 +73,7 @@ def adapt_theta(parts, agent, theta0, obs, action, reward, eval_obs, eval_action
         return per.mean(0).sum()   # members independent: the sum keeps each member's gradient its own
 
     def errors(theta):
-        return jnp.stack([k_step_error(parts, agent, theta, z_eval, eval_action, k) for k in HORIZONS])
+        return jnp.stack([k_step_error(parts, agent, theta, z_eval, eval_action, k) for k in horizons])
 
     opt = optax.adam(lr)
 
@@ -81,4 +85,4 @@ def adapt_theta(parts, agent, theta0, obs, action, reward, eval_obs, eval_action
 
     (theta, _), curve = jax.lax.scan(body, (theta0, opt.init(theta0)), None, length=steps)
     curve = jnp.concatenate([errors(theta0)[None], curve], 0)               # [steps + 1, H, M]
-    return theta, {f"model_error_k{k}": curve[:, i] for i, k in enumerate(HORIZONS)}
+    return theta, {f"model_error_k{k}": curve[:, i] for i, k in enumerate(horizons)}
