@@ -118,8 +118,11 @@ register(FamilySpec(
     parameter="first size of the finger's touch-sensor sites", dmc_default=0.025,
     notes="Faithful to the original, which changes only the touch-sensor sites: no mass, no "
           "collision, nothing visible. Members differ only in the two `touch` entries of the "
-          "observation (how large a volume counts as touching). For a physical change use "
-          "finger_spin_v1.",
+          "observation (how large a volume counts as touching). MJX keeps `site_size` static, "
+          "so in the batched MJX step all eight members use member A's sites (a warning says "
+          "so at build); even in MuJoCo C the touch readings of sites .075 and .25 differed in 3 "
+          "of 9000 random-action steps. The family is kept for faithfulness; for a real "
+          "difference between members use finger_spin_v1.",
 ))
 register(FamilySpec(
     name="finger_spin_v1", task="FingerSpin",

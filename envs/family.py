@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import warnings
 from typing import Any
 
 import jax
@@ -93,6 +94,22 @@ def stack_models(models: list[mjx.Model]) -> tuple[mjx.Model, Any, tuple[str, ..
             jax.tree_util.tree_unflatten(treedef, axes), tuple(sorted(set(differing))))
 
 
+def static_differences(models: list[mjx.Model]) -> tuple[str, ...]:
+    """Static NumPy fields of the mjx.Model (tree metadata, not leaves) that differ across
+    members. MJX needs them static, so the stacked model carries member 0's values."""
+    names = []
+    for name in type(models[0]).__dataclass_fields__:
+        values = [getattr(m, name) for m in models]
+        if isinstance(values[0], np.ndarray) and not all(np.array_equal(values[0], v) for v in values[1:]):
+            names.append(name)
+    return tuple(names)
+
+
+# Static differences that do not change these models' simulation: height-field bounding radii
+# (no family here has a height field; checked at build).
+_INERT_STATIC_FIELDS = ("geom_rbound_hfield",)
+
+
 class Family:
     """Eight members of one DMC task, reset and stepped together (see `envs.make`)."""
 
@@ -141,6 +158,16 @@ class Family:
         # mjx model must agree with that CPU model (contact counts, e.g. with fidelity="dmc").
         self._task._mjx_model = models[0]
         self.model, self.model_axes, self.differing_fields = stack_models(models)
+        # Member differences MJX cannot batch: the simulation uses member 0's values for them.
+        self.unbatched_fields = tuple(
+            f for f in static_differences(models)
+            if not (f in _INERT_STATIC_FIELDS and self.mj_models[0].nhfield == 0))
+        if self.unbatched_fields:
+            warnings.warn(
+                f"{spec.name}: members differ only in the static mjx.Model field(s) "
+                f"{', '.join(self.unbatched_fields)}, which MJX keeps static; the batched step uses "
+                "member A's values, so these members simulate alike in MJX (see the family's notes)",
+                stacklevel=3)
         self.action_size = int(self._task.action_size)
         self.obs_size = int(np.prod(jax.eval_shape(self._task.reset, jax.random.key(0)).obs.shape))
         self.n_substeps = int(self._task.n_substeps) * action_repeat

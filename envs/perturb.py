@@ -24,15 +24,18 @@ def _class_name(element) -> str:
 
 
 def _elements_following_default(elements, spec, class_name: str, kind: str, attr: str, index):
-    default = getattr(getattr(spec.find_default(class_name), kind), attr)
-    default_value = np.asarray(default, dtype=float).reshape(-1)
+    """Elements that take `attr` from `class_name`: of that class, or (for the root class "main",
+    which every class descends from) of a class that does not override it; and whose value still
+    equals the default."""
+    sel = slice(None) if index is None else slice(index, index + 1)
+    value_of = lambda obj: np.asarray(getattr(obj, attr), dtype=float).reshape(-1)[sel]
+    default_value = value_of(getattr(spec.find_default(class_name), kind))
     chosen = []
     for el in elements:
-        if _class_name(el) != class_name:
-            continue
-        value = np.asarray(getattr(el, attr), dtype=float).reshape(-1)
-        sel = slice(None) if index is None else slice(index, index + 1)
-        if np.allclose(value[sel], default_value[sel]):
+        cls = _class_name(el)
+        inherits = cls == class_name or (
+            class_name == "main" and np.allclose(value_of(getattr(spec.find_default(cls), kind)), default_value))
+        if inherits and np.allclose(value_of(el), default_value):
             chosen.append(el)
     if not chosen:
         raise ValueError(f"no {kind} of class {class_name!r} follows its default {attr}")

@@ -1,9 +1,10 @@
-"""`python -m hipjax train|plot ...`; the train flags are generated from the config dataclasses."""
+"""`python -m hipjax train|plot|bench ...`; the train flags are generated from the config dataclasses."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import shlex
 import sys
 import typing
 
@@ -40,10 +41,11 @@ def _fields(cls, prefix=""):
             yield f"{prefix}{f.name}", hints[f.name], f
 
 
-def _add_train_args(p: argparse.ArgumentParser) -> None:
+def _add_train_args(p: argparse.ArgumentParser, *, resume: bool = True, helps: dict | None = None) -> None:
     p.add_argument("--preset", default="cpu", choices=("cpu", "paper"),
                    help="starting values: cpu (small, the default) or paper (the original's)")
-    p.add_argument("--resume", action="store_true", help="continue the latest checkpoint in --out")
+    if resume:
+        p.add_argument("--resume", action="store_true", help="continue the latest checkpoint in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     defaults = config_lib.Config()
     for name, kind, f in _fields(config_lib.Config):
@@ -52,7 +54,8 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
         for part in name.split("."):
             default = getattr(default, part)
         p.add_argument(f"--{flag}", dest=name, default=argparse.SUPPRESS, metavar=flag.split(".")[-1].upper(),
-                       type=lambda t, k=kind: _parse_value(k, t), help=f"(default: {default!r})")
+                       type=lambda t, k=kind: _parse_value(k, t),
+                       help=(helps or {}).get(name, f"(default: {default!r})"))
 
 
 def config_from_args(args: argparse.Namespace) -> config_lib.Config:
@@ -68,6 +71,16 @@ def main(argv=None) -> int:
     plot_p = sub.add_parser("plot", help="learning curves of one or more run directories (PNG)")
     plot_p.add_argument("run_dirs", nargs="+")
     plot_p.add_argument("--out", default=None, help="PNG path (default: <first run>/curves.png)")
+    bench_p = sub.add_parser("bench", help="time the program against its ceilings and Brax's SAC (one table, "
+                                           "JSON + markdown under experiments/results/bench)")
+    _add_train_args(bench_p, resume=False, helps={
+        "steps": "loop steps of one timed call, the bench's chunk (default: the config's chunk_steps)",
+        "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8"})
+    bench_p.add_argument("--quick", action="store_true", help="2 repeats and seeds rows 1 and 2 only")
+    bench_p.add_argument("--no_peer", action="store_true", help="skip the Brax SAC peer")
+    bench_p.add_argument("--repeats", type=int, default=None, help="timed calls per row (default: 3, --quick: 2)")
+    bench_p.add_argument("--bench_out", default=None,
+                         help="directory for <env>-<algo>.json/.md (default: experiments/results/bench)")
     args = parser.parse_args(argv)
 
     if args.command == "train":
@@ -89,6 +102,27 @@ def main(argv=None) -> int:
         plot.learning_curves([result.run_dir])
         plot.model_error_curves([result.run_dir])
         print(train_lib.summary_text(result))
+        return 0
+    if args.command == "bench":
+        from hipjax import bench
+
+        steps = vars(args).pop("steps", None)
+        try:
+            config = config_from_args(args)
+        except ValueError as err:
+            parser.error(str(err))
+        command = "python -m hipjax " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+        log = (lambda _msg: None) if args.quiet else print
+        try:
+            record = bench.run(config, steps=steps, quick=args.quick, peer=not args.no_peer, repeats=args.repeats,
+                               out_dir=args.bench_out or bench.DEFAULT_OUT, command=command, log=log)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            return 130
+        if args.quiet:
+            print(bench.text_table(record))
         return 0
     if args.command == "plot":
         from hipjax import plot

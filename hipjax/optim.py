@@ -22,6 +22,7 @@ negative) and renormalised to sum to T (GradNorm's renormalisation) by `clamp_an
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import jax
@@ -136,12 +137,14 @@ def clamp_and_renormalise(weights: jax.Array, min_weight: float) -> jax.Array:
 def last_dense_layers(params):
     """The sub-tree of the last `Dense_i` of every module that has Dense layers (an MLP's output
     layer; both heads of a TwinCritic): GradNorm's "last shared layer"."""
-    if not isinstance(params, dict):
+    if not isinstance(params, Mapping):
         return params
     dense = sorted((k for k in params if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
-    out = {k: last_dense_layers(v) for k, v in params.items() if isinstance(v, dict) and not k.startswith("Dense_")}
+    out = {k: last_dense_layers(v) for k, v in params.items() if isinstance(v, Mapping) and not k.startswith("Dense_")}
     if dense:
         out[dense[-1]] = params[dense[-1]]
+    if not jax.tree.leaves(out):
+        raise ValueError("no Dense_* layer found for GradNorm's last shared layer")
     return out
 
 

@@ -261,13 +261,14 @@ def test_member_differences_reach_the_batched_mjx_model(built, name):
         for i, m in enumerate(fam.mj_models):
             np.testing.assert_allclose(batched[i], getattr(m, field), rtol=1e-6, atol=1e-7,
                                        err_msg=f"{field}, member {i}")
-    # No member difference hides in the static metadata.
+    # No member difference hides in the static metadata unannounced: the only one is
+    # finger_spin_v0's site_size, which the family reports (and warns about) as unbatched.
     statics = [_static_arrays(mjx.put_model(m, impl="jax")) for m in fam.mj_models]
     hidden = _differing(statics) - _HARMLESS_STATIC
     assert all(m.nhfield == 0 for m in fam.mj_models)
-    assert not hidden, (f"{name}: members differ in static mjx.Model fields {sorted(hidden)}, "
-                        "which the stacked model takes from member 0 (the members then simulate "
-                        "identically there)")
+    assert hidden == set(fam.unbatched_fields) == ({"site_size"} if name == "finger_spin_v0" else set()), (
+        f"{name}: members differ in static mjx.Model fields {sorted(hidden)}, which the stacked model "
+        "takes from member 0 (the members then simulate identically there)")
 
 
 # --------------------------------------------------------------------------------------------

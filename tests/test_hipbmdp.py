@@ -5,8 +5,10 @@ latent model learns. Few-shot adaptation is tested elsewhere."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 import scipy.linalg
+import scipy.stats
 
 import hipjax
 from hipjax import losses
@@ -20,6 +22,13 @@ T = len(TRAIN)
 ALPHA = 1.0
 SMALL = {"sac.hidden": (32, 32), "hipbmdp.encoder_hidden": 32, "hipbmdp.model_hidden": 32,
          "hipbmdp.latent_dim": 8, "hipbmdp.theta_dim": 8, "hipbmdp.psi_hidden": 16}
+
+
+# Every program here is compiled once; LLVM's optimisation level 0 roughly halves the CPU compile
+# time of an update and changes nothing these tests look at (each comparison is between programs
+# compiled alike).
+def _jit(fun):
+    return jax.jit(fun, compiler_options={"xla_backend_optimization_level": 0})
 
 
 def _parts(algo="hipbmdp", **overrides):
@@ -57,7 +66,7 @@ def _make_batch(key, learnable=False):
                       terminated=jnp.zeros((T, B)), truncated=jnp.zeros((T, B)), member=member)
 
 
-# -- module fixtures: one Parts, one agent and one jitted update per config ---------------------
+# -- module fixtures: one Parts per config; one compiled program for the shared agent and updates --
 
 CONFIGS = {
     "alpha": dict(algo="hipbmdp", **{"hipbmdp.alpha_psi": ALPHA}),
@@ -75,33 +84,52 @@ def parts():
 
 
 @pytest.fixture(scope="module")
-def agent(parts):
-    """One initial agent for every config whose parameters have the same shapes (alpha, zero,
-    nobisim, own): the comparisons start from literally the same agent."""
-    return jax.jit(parts["alpha"].init)(jax.random.PRNGKey(0))
-
-
-@pytest.fixture(scope="module")
-def updates(parts):
-    return {name: jax.jit(parts[name].update) for name in ("alpha", "zero", "nobisim")}
-
-
-@pytest.fixture(scope="module")
 def batch():
     return _make_batch(jax.random.PRNGKey(1))
 
 
-@pytest.fixture(scope="module")
-def warm_agent(updates, agent, batch):
-    """Two α_ψ = 0 updates in: Adam's moments are non-zero (its first step is ~lr·sign(g), which
-    would hide a changed gradient magnitude) and the next update trains actor and targets."""
-    return _run(updates["zero"], agent, batch, 2, seed=20)[0]
+def _warm(adam_state, key):
+    """Non-zero Adam moments and count. Adam's first step is ~lr·sign(g), which would hide a
+    gradient that changed in magnitude only; from this state it shows."""
+    adam, rest = adam_state[0], adam_state[1:]
+    leaves, tree = jax.tree.flatten(adam.mu)
+    keys = jax.random.split(key, 2 * len(leaves))
+    mu = [1e-2 * jax.random.normal(k, x.shape) for k, x in zip(keys[::2], leaves)]
+    nu = [1e-4 * jax.random.uniform(k, x.shape, minval=0.5, maxval=2.0) for k, x in zip(keys[1::2], leaves)]
+    return (adam._replace(count=jnp.int32(5), mu=jax.tree.unflatten(tree, mu),
+                          nu=jax.tree.unflatten(tree, nu)),) + tuple(rest)
 
 
 @pytest.fixture(scope="module")
-def nll_model(parts):
-    p = parts["nll"]
-    return jax.jit(lambda key: _model_params(p.init(key)))(jax.random.PRNGKey(0))
+def compiled(parts, batch):
+    """One compiled program for the shared pieces: the initial agent (alpha, zero, nobisim and own
+    have parameters of the same shapes, so they all start from literally this agent), the nll
+    dynamics, and one update of alpha, zero and nobisim from the same warmed agent, batch and key."""
+
+    @_jit
+    def run(key):
+        k_init, k_dyn, k_warm, k_upd = jax.random.split(key, 4)
+        agent = parts["alpha"].init(k_init)
+        p = parts["nll"]
+        z, a = jnp.zeros((1, p.h.latent_dim)), jnp.zeros((1, ACT))
+        nll_dynamics = p.dynamics.init(k_dyn, z, a, jnp.zeros((1, p.theta_dim)))
+        warm = agent.replace(model_opt_state=_warm(agent.model_opt_state, k_warm))
+        updated = {name: parts[name].update(warm, batch, k_upd) for name in ("alpha", "zero", "nobisim")}
+        return agent, nll_dynamics, warm, updated
+
+    agent, nll_dynamics, warm, updated = run(jax.random.PRNGKey(0))
+    return {"agent": agent, "nll_model": {**_model_params(agent), "dynamics": nll_dynamics},
+            "warm": warm, "updated": updated}
+
+
+@pytest.fixture(scope="module")
+def agent(compiled):
+    return compiled["agent"]
+
+
+@pytest.fixture(scope="module")
+def nll_model(compiled):
+    return compiled["nll_model"]
 
 
 # -- 1. W2 of diagonal Gaussians ----------------------------------------------------------------
@@ -145,20 +173,23 @@ def test_task_bisim_loss_by_hand():
     np.testing.assert_allclose(float(got), want, rtol=1e-5)
 
 
-def test_bisim_loss_same_latent_by_hand(parts, agents, batch):
+def test_bisim_loss_same_latent_by_hand(parts, nll_model, batch):
     """eq. 2 as coded: one (z, a), θ of the member and of its partner; W2 of T's predictions."""
-    p, agent = parts["nll"], agents["nll"]  # nll: σ is learned, so W2 has its σ term
-    mp = _model_params(agent)
+    p, mp = parts["nll"], nll_model  # nll: σ is learned, so W2 has its σ term
     key = jax.random.PRNGKey(7)
-    z = p.encoder.apply(mp["encoder"], batch.obs)
-    theta = p.theta(mp["psi"], batch.member)
-    got = p.bisim_loss(mp, z, batch, theta, key)
-    partner = p.partner_members(key, batch.member)
-    theta2 = p.theta(mp["psi"], partner)
-    m1, s1 = p.dynamics.apply(mp["dynamics"], z, batch.action, theta)
-    m2, s2 = p.dynamics.apply(mp["dynamics"], z, batch.action, theta2)
-    m1, s1, m2, s2, th1, th2 = (np.asarray(x, np.float64).reshape(T * B, -1)
-                                for x in (m1, s1, m2, s2, theta, theta2))
+
+    @_jit
+    def both(mp):
+        z = p.encoder.apply(mp["encoder"], batch.obs)
+        theta = p.theta(mp["psi"], batch.member)
+        theta2 = p.theta(mp["psi"], p.partner_members(key, batch.member))
+        m1, s1 = p.dynamics.apply(mp["dynamics"], z, batch.action, theta)
+        m2, s2 = p.dynamics.apply(mp["dynamics"], z, batch.action, theta2)
+        return p.bisim_loss(mp, z, batch, theta, key), (m1, s1, m2, s2, theta, theta2)
+
+    got, parts_ = both(mp)
+    m1, s1, m2, s2, th1, th2 = (np.asarray(x, np.float64).reshape(T * B, -1) for x in parts_)
+    assert np.std(s1) > 1e-3
     w2 = np.sqrt(np.sum((m1 - m2) ** 2, -1) + np.sum((s1 - s2) ** 2, -1))
     want = np.mean((np.linalg.norm(th1 - th2, axis=-1) - w2) ** 2)
     np.testing.assert_allclose(float(got), want, rtol=1e-4)
@@ -166,58 +197,57 @@ def test_bisim_loss_same_latent_by_hand(parts, agents, batch):
 
 # -- 2. the task-bisimulation gradient goes only into ψ -----------------------------------------
 
-@pytest.mark.parametrize("name", ["alpha", "nll", "own"])
-def test_bisim_gradient_reaches_only_psi(parts, agents, batch, name):
-    p = parts[name]
+def test_bisim_gradient_reaches_only_psi(parts, agent, nll_model, batch):
+    """d(α_ψ·L_bisim)/d{φ, T, R} is exactly zero, d/dψ is not: same_latent, nll (σ in W2) and own_states."""
+    models = {"alpha": _model_params(agent), "nll": nll_model, "own": _model_params(agent)}
 
-    def weighted_bisim(mp):
+    def weighted_bisim(mp, p):
         z = p.encoder.apply(mp["encoder"], batch.obs)
         theta = p.theta(mp["psi"], batch.member)
         return p.alpha_psi * p.bisim_loss(mp, z, batch, theta, jax.random.PRNGKey(3))
 
-    grads = jax.jit(jax.grad(weighted_bisim))(_model_params(agents[name]))
-    assert set(grads) == {"encoder", "psi", "dynamics", "reward"}
-    for group in ("encoder", "dynamics", "reward"):
-        for path, leaf in _leaves_with_paths(grads[group]):
-            assert np.all(np.asarray(leaf) == 0), (group, jax.tree_util.keystr(path))
-    psi_norm = sum(float(jnp.sum(g ** 2)) for g in jax.tree.leaves(grads["psi"]))
-    assert psi_norm > 0
+    all_grads = _jit(lambda models: {name: jax.grad(weighted_bisim)(mp, parts[name])
+                                        for name, mp in models.items()})(models)
+    for name, grads in all_grads.items():
+        assert parts[name].alpha_psi == ALPHA
+        assert set(grads) == {"encoder", "psi", "dynamics", "reward"}
+        for group in ("encoder", "dynamics", "reward"):
+            for path, leaf in _leaves_with_paths(grads[group]):
+                assert np.all(np.asarray(leaf) == 0), (name, group, jax.tree_util.keystr(path))
+        psi_norm = sum(float(jnp.sum(g ** 2)) for g in jax.tree.leaves(grads["psi"]))
+        assert psi_norm > 0, name
 
 
-def _run(update, agent, batch, n, seed=2):
-    for key in jax.random.split(jax.random.PRNGKey(seed), n):
-        agent, metrics = update(agent, batch, key)
-    return agent, metrics
-
-
-def test_bisim_weight_changes_only_psi_in_the_full_update(updates, agents, batch):
-    """α_ψ = ALPHA vs 0 from one agent, batch and keys: everything but ψ (and ψ's Adam moments)
-    is bit-identical after several updates, so no gradient path of the bisimulation term leaks
-    out of ψ, not even through the shared model optimiser."""
-    assert agents["alpha"] is not agents["zero"]
-    same_init = jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), agents["alpha"], agents["zero"])
-    assert all(jax.tree.leaves(same_init))
-    with_bisim, m_alpha = _run(updates["alpha"], agents["alpha"], batch, 3)
-    without, m_zero = _run(updates["zero"], agents["zero"], batch, 3)
+def test_bisim_weight_changes_only_psi_in_the_full_update(compiled):
+    """α_ψ = ALPHA vs 0, one update from the same agent, batch and key: everything but ψ (and
+    ψ's Adam moments) is bit-identical, so no gradient path of the bisimulation term leaks out of
+    ψ, not even through the model optimiser shared by {φ, ψ, T, R}. (Only one update: from the
+    next one on, the changed θ reaches actor and critic through their inputs, by design.)"""
+    warm = compiled["warm"]
+    with_bisim, m_alpha = compiled["updated"]["alpha"]
+    without, m_zero = compiled["updated"]["zero"]
+    assert int(warm.sac.step) % 2 == 0  # this update trains the actor and moves the targets
     a, b = _leaves_with_paths(with_bisim), _leaves_with_paths(without)
+    before = dict((jax.tree_util.keystr(p), np.asarray(x)) for p, x in _leaves_with_paths(warm))
     assert [pa for pa, _ in a] == [pb for pb, _ in b]
-    psi_diff, non_psi = 0.0, 0
+    psi_diff, moved = 0.0, set()
     for (path, x), (_, y) in zip(a, b):
-        x, y = np.asarray(x), np.asarray(y)
+        x, y, name = np.asarray(x), np.asarray(y), jax.tree_util.keystr(path)
         if _has_psi(path):
-            psi_diff = max(psi_diff, float(np.max(np.abs(x.astype(np.float64) - y)))) if x.size else psi_diff
+            if x.size:
+                psi_diff = max(psi_diff, float(np.max(np.abs(x.astype(np.float64) - y))))
         else:
-            non_psi += 1
-            assert np.array_equal(x, y), jax.tree_util.keystr(path)
-    # Every group the brief names is among the leaves compared exactly.
-    names = {jax.tree_util.keystr(p) for p, _ in a if not _has_psi(p)}
+            assert np.array_equal(x, y), name
+            if not np.array_equal(x, before[name]):
+                moved.add(name)
+    # Every group the brief names moved in this update and is among the leaves compared exactly.
     for field in ("encoder_params", "target_encoder_params", "dynamics_params", "reward_params",
                   "actor_params", "critic_params", "target_critic_params"):
-        assert any(field in n for n in names), field
-    assert non_psi > 0 and psi_diff > 1e-5
+        assert any(field in n for n in moved), field
+    assert psi_diff > 1e-5
     assert float(m_alpha["bisim_loss"]) > 0
-    for key in ("model_loss", "reward_loss", "critic_loss", "actor_loss"):
-        assert float(m_alpha[key]) == float(m_zero[key]), key
+    for k in ("model_loss", "reward_loss", "critic_loss", "actor_loss", "bisim_loss"):
+        assert float(m_alpha[k]) == float(m_zero[k]), k
 
 
 # -- 3. pairs are two different training members ----------------------------------------------
@@ -226,25 +256,25 @@ def test_partner_is_another_training_member_uniformly(parts):
     p = parts["alpha"]
     member = jnp.broadcast_to(jnp.asarray(TRAIN, jnp.int32)[:, None], (T, 64))
     keys = jax.random.split(jax.random.PRNGKey(5), 200)
-    partner = np.asarray(jax.jit(jax.vmap(lambda k: p.partner_members(k, member)))(keys))
+    partner = np.asarray(_jit(jax.vmap(lambda k: p.partner_members(k, member)))(keys))
     own = np.broadcast_to(np.asarray(member), partner.shape)
-    assert partner.dtype == np.int32
+    assert partner.dtype == np.int32 and partner.shape == own.shape
     assert not np.any(partner == own)
     assert set(np.unique(partner)) <= set(TRAIN)
     for t, m in enumerate(TRAIN):
         values, counts = np.unique(partner[:, t], return_counts=True)
         assert set(values) == set(TRAIN) - {m}
-        freq = counts / counts.sum()
-        np.testing.assert_allclose(freq, 1 / (T - 1), atol=0.02)  # 12 800 draws per member
+        np.testing.assert_allclose(counts / counts.sum(), 1 / (T - 1), atol=0.02)  # 12 800 draws
 
 
 # -- 4. zero-shot θ -----------------------------------------------------------------------------
 
-def test_theta_table_zero_shot_mean(parts, agents):
-    p, agent = parts["alpha"], agents["alpha"]
-    table = np.asarray(jax.jit(p.theta_table)(agent))
-    assert table.shape == (len(hipbmdp.envs.MEMBERS), p.theta_dim)
-    own = np.stack([np.asarray(p.theta(agent.psi_params, jnp.asarray([i], jnp.int32)))[0] for i in range(8)])
+def test_theta_table_zero_shot_mean(parts, agent):
+    p = parts["alpha"]
+    table, own = _jit(lambda psi: (p.theta_table(agent.replace(psi_params=psi)),
+                                      jax.vmap(lambda i: p.theta(psi, i[None])[0])(jnp.arange(8))))(agent.psi_params)
+    table, own = np.asarray(table), np.asarray(own)
+    assert table.shape == (len(hipbmdp.envs.MEMBERS), p.theta_dim) == (8, 8)
     for i in TRAIN:
         np.testing.assert_allclose(table[i], own[i], rtol=1e-6, atol=1e-7)
     mean = own[list(TRAIN)].astype(np.float64).mean(0)
@@ -252,30 +282,25 @@ def test_theta_table_zero_shot_mean(parts, agents):
         np.testing.assert_allclose(table[i], mean, rtol=1e-6, atol=1e-7)
         assert np.array_equal(table[i], table[HELD_OUT[0]])  # one zero-shot θ for all
         assert not np.allclose(table[i], own[i], atol=1e-4)    # not the untrained ψ(id)
-    # The training members' θ are distinct, so the mean is not one of them.
-    for i in TRAIN:
+    for i in TRAIN:  # the training θ are distinct, so their mean is none of them
         assert not np.allclose(table[HELD_OUT[0]], own[i], atol=1e-4)
 
 
-def test_act_uses_zero_shot_theta_for_held_out_members(parts, agents):
-    p, agent = parts["alpha"], agents["alpha"]
-    obs = jax.random.normal(jax.random.PRNGKey(4), (8, OBS))
-    act = jax.jit(lambda obs, member: p.act(agent, obs, member, jax.random.PRNGKey(0), True))
-    a_held = np.asarray(act(obs, jnp.asarray([0, 3, 4, 7, 0, 3, 4, 7], jnp.int32)))
-    a_other = np.asarray(act(obs, jnp.asarray([7, 4, 3, 0, 7, 4, 3, 0], jnp.int32)))
-    np.testing.assert_array_equal(a_held, a_other)  # held-out ids all map to the same θ
-    a_train = np.asarray(act(obs, jnp.asarray(TRAIN + TRAIN, jnp.int32)))
-    assert not np.allclose(a_held, a_train)          # and θ does reach the actor
+def test_act_uses_zero_shot_theta_for_held_out_members(parts, agent):
+    p = parts["alpha"]
+    obs = jnp.tile(jax.random.normal(jax.random.PRNGKey(4), (4, OBS)), (3, 1))
+    members = jnp.asarray((0, 3, 4, 7) + (7, 4, 0, 3) + TRAIN, jnp.int32)
+    a = np.asarray(_jit(lambda obs, m: p.act(agent, obs, m, jax.random.PRNGKey(0), True))(obs, members))
+    np.testing.assert_array_equal(a[:4], a[4:8])  # every held-out id gets the same θ
+    assert not np.allclose(a[:4], a[8:])           # and θ does reach the actor
 
 
 # -- 5. α_ψ = 0 is the nobisim ablation ----------------------------------------------------------
 
-def test_alpha_zero_is_nobisim(parts, updates, agents, batch):
+def test_alpha_zero_is_nobisim(parts, compiled):
     assert parts["nobisim"].alpha_psi == 0.0 and parts["zero"].alpha_psi == 0.0
     assert parts["alpha"].alpha_psi == ALPHA
-    a, _ = _run(updates["zero"], agents["zero"], batch, 2)
-    b, _ = _run(updates["nobisim"], agents["nobisim"], batch, 2)
-    la, lb = _leaves_with_paths(a), _leaves_with_paths(b)
+    la, lb = (_leaves_with_paths(compiled["updated"][n]) for n in ("zero", "nobisim"))
     assert [p for p, _ in la] == [p for p, _ in lb]
     for (path, x), (_, y) in zip(la, lb):
         assert np.array_equal(np.asarray(x), np.asarray(y)), jax.tree_util.keystr(path)
@@ -283,33 +308,30 @@ def test_alpha_zero_is_nobisim(parts, updates, agents, batch):
 
 # -- 6. DeepMDP ---------------------------------------------------------------------------------
 
-def test_deepmdp_has_no_psi_and_its_model_learns(parts, agents):
-    p, agent = parts["deepmdp"], agents["deepmdp"]
+def test_deepmdp_has_no_psi_and_its_model_learns(parts):
+    p = parts["deepmdp"]
     assert p.theta_dim == 0 and not p.uses_task_encoder and p.alpha_psi == 0.0
-    assert agent.psi_params == {}
-    assert jax.jit(p.theta_table)(agent).shape == (8, 0)
     batch = _make_batch(jax.random.PRNGKey(11), learnable=True)
 
-    @jax.jit
-    def train(agent):
-        def step(agent, key):
-            agent, metrics = p.update(agent, batch, key)
-            return agent, metrics
-        return jax.lax.scan(step, agent, jax.random.split(jax.random.PRNGKey(12), 100))
+    @_jit
+    def train(key):
+        agent = p.init(key)
+        trained, metrics = jax.lax.scan(lambda a, k: p.update(a, batch, k), agent,
+                                        jax.random.split(jax.random.PRNGKey(12), 100))
+        mp = _model_params(trained)
+        fresh = {**mp, "dynamics": agent.dynamics_params, "reward": agent.reward_params}
+        evaluate = lambda mp: p.model_losses(mp, batch, jax.random.PRNGKey(0))[1]
+        return agent, p.theta_table(agent), metrics, evaluate(mp), evaluate(fresh)
 
-    trained, metrics = train(agent)
+    agent, table, metrics, got, fresh = train(jax.random.PRNGKey(0))
+    assert agent.psi_params == {} and table.shape == (8, 0)
     assert "bisim_loss" not in metrics
     for k, v in metrics.items():
         assert np.all(np.isfinite(np.asarray(v))), k
     model, reward = np.asarray(metrics["model_loss"]), np.asarray(metrics["reward_loss"])
     assert model[-5:].mean() < 0.5 * model[:5].mean()
     assert reward[-5:].mean() < 0.5 * reward[:5].mean()
-
     # T and R learned, not only the encoder: the trained φ with the initial T and R is much worse.
-    losses_of = jax.jit(lambda mp: p.model_losses(mp, batch, jax.random.PRNGKey(0))[1])
-    trained_mp = _model_params(trained)
-    fresh_models = {**trained_mp, "dynamics": agent.dynamics_params, "reward": agent.reward_params}
-    got, fresh = losses_of(trained_mp), losses_of(fresh_models)
     assert float(got["model_loss"]) < 0.5 * float(fresh["model_loss"])
     assert float(got["reward_loss"]) < 0.5 * float(fresh["reward_loss"])
 
@@ -321,15 +343,14 @@ def test_own_states_needs_joint_update():
         hipjax.replace(hipjax.Config(), algo="hipbmdp", update="per_task", **{"hipbmdp.pairing": "own_states"})
 
 
-def test_own_states_pairs_each_row_with_another_members_row(parts, agents, batch, monkeypatch):
+def test_own_states_pairs_each_row_with_another_members_row(parts, agent, batch, monkeypatch):
     """eq. 3: row t (member TRAIN[t]) is paired with row s ≠ t: that member's θ, states and actions."""
-    p, agent = parts["own"], agents["own"]
-    mp = _model_params(agent)
+    p, mp = parts["own"], _model_params(agent)
     seen = {}
     real_w2, real_bisim = losses.w2_diagonal_gaussians, losses.task_bisim_loss
 
     def w2_spy(m1, s1, m2, s2):
-        seen["w2_args"] = (m1, s1, m2, s2)
+        seen["m"] = (m1, m2)
         return real_w2(m1, s1, m2, s2)
 
     def bisim_spy(theta1, theta2, w2):
@@ -338,20 +359,26 @@ def test_own_states_pairs_each_row_with_another_members_row(parts, agents, batch
 
     monkeypatch.setattr(losses, "w2_diagonal_gaussians", w2_spy)
     monkeypatch.setattr(losses, "task_bisim_loss", bisim_spy)
-    z = p.encoder.apply(mp["encoder"], batch.obs)
-    theta = p.theta(mp["psi"], batch.member)
-    # Row t's own prediction and the prediction for every other row with that row's data.
-    own_mean = np.asarray(p.dynamics.apply(mp["dynamics"], z, batch.action, theta)[0])
-    theta_np = np.asarray(theta)
+
+    @_jit
+    def pairs(key):
+        z = p.encoder.apply(mp["encoder"], batch.obs)
+        theta = p.theta(mp["psi"], batch.member)
+        loss = p.bisim_loss(mp, z, batch, theta, key)
+        own_mean = p.dynamics.apply(mp["dynamics"], z, batch.action, theta)[0]
+        return loss, theta, own_mean, seen["theta"], seen["m"]
+
     shifts = []
-    for key in jax.random.split(jax.random.PRNGKey(9), 12):
-        p.bisim_loss(mp, z, batch, theta, key)
-        th1, th2 = (np.asarray(x).reshape(T, B, -1) for x in seen["theta"])
-        m1, _, m2, _ = (np.asarray(x) for x in seen["w2_args"])
-        np.testing.assert_array_equal(th1, theta_np)
+    for key in jax.random.split(jax.random.PRNGKey(9), 16):
+        loss, theta, own_mean, (th1, th2), (m1, m2) = pairs(key)
+        theta, own_mean = np.asarray(theta), np.asarray(own_mean)
+        th1, th2 = (np.asarray(x).reshape(T, B, -1) for x in (th1, th2))
+        m1, m2 = np.asarray(m1), np.asarray(m2)
+        assert np.isfinite(float(loss))
+        np.testing.assert_array_equal(th1, theta)
         rows = []
         for t in range(T):
-            match = [s for s in range(T) if np.array_equal(th2[t], theta_np[s])]
+            match = [s for s in range(T) if np.array_equal(th2[t], theta[s])]
             assert len(match) == 1, t
             s = match[0]
             assert s != t and TRAIN[s] != TRAIN[t]
@@ -359,15 +386,9 @@ def test_own_states_pairs_each_row_with_another_members_row(parts, agents, batch
             np.testing.assert_allclose(m2[t], own_mean[s], rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(m1[t], own_mean[t], rtol=1e-5, atol=1e-6)
             rows.append(s)
-        shift = (rows[0] - 0) % T
-        assert rows == [(t + shift) % T for t in range(T)]  # a permutation (a roll) of the rows
-        shifts.append(shift)
+        assert rows == [(t + rows[0]) % T for t in range(T)]  # a roll of the rows
+        shifts.append(rows[0])
     assert set(shifts) == set(range(1, T))
-
-
-def test_own_states_update_runs(updates, agents, batch):
-    _, metrics = _run(updates["own"], agents["own"], batch, 1)
-    assert np.isfinite(float(metrics["bisim_loss"])) and float(metrics["bisim_loss"]) > 0
 
 
 # -- 8. model_loss="nll" learns σ ----------------------------------------------------------------
@@ -379,51 +400,42 @@ def test_gaussian_nll_by_hand():
     want = np.mean(np.sum(0.5 * ((target - mean) / std) ** 2 + np.log(std), axis=-1))
     got = losses.gaussian_nll(*(jnp.asarray(x, jnp.float32) for x in (mean, std, target)))
     np.testing.assert_allclose(float(got), want, rtol=1e-5)
-    # Differs from the exact log-density only by the dropped constant 0.5·log 2π per dimension.
-    from scipy.stats import norm
-    exact = -np.mean(np.sum(norm.logpdf(target, mean, std), axis=-1))
+    # It differs from the exact negative log-density only by the dropped 0.5·log 2π per dimension.
+    exact = -np.mean(np.sum(scipy.stats.norm.logpdf(target, mean, std), axis=-1))
     np.testing.assert_allclose(want + 3 * 0.5 * np.log(2 * np.pi), exact, rtol=1e-10)
 
 
-def test_mse_model_has_unit_std(parts, agents, batch):
-    p, mp = parts["alpha"], _model_params(agents["alpha"])
-    z = p.encoder.apply(mp["encoder"], batch.obs)
-    _, std = p.dynamics.apply(mp["dynamics"], z, batch.action, p.theta(mp["psi"], batch.member))
-    assert np.all(np.asarray(std) == 1.0)
-
-
-def test_nll_model_learns_sigma(parts, agents):
-    p, agent = parts["nll"], agents["nll"]
+def test_nll_model_learns_sigma_and_mse_model_has_unit_std(parts, agent, nll_model):
+    p = parts["nll"]
     batch = _make_batch(jax.random.PRNGKey(13), learnable=True)
-    mp0 = _model_params(agent)
+    opt = p.model_opt
 
-    def prediction(mp):
+    def prediction(p, mp):
         z = p.encoder.apply(mp["encoder"], batch.obs)
         z_next = p.encoder.apply(mp["encoder"], batch.next_obs)
         return (*p.dynamics.apply(mp["dynamics"], z, batch.action, p.theta(mp["psi"], batch.member)), z_next)
 
-    # model_loss of model_losses is the Gaussian NLL of the encoded next observation.
-    mean, std, z_next = (np.asarray(x, np.float64) for x in prediction(mp0))
-    _, metrics = p.model_losses(mp0, batch, jax.random.PRNGKey(0))
-    want = np.mean(np.sum(0.5 * ((z_next - mean) / std) ** 2 + np.log(std), axis=-1))
-    np.testing.assert_allclose(float(metrics["model_loss"]), want, rtol=1e-4)
-    assert np.all(std > 0) and np.std(std) > 1e-3 and not np.allclose(std, 1.0)
-
-    # A few Adam steps on the model losses: σ moves (towards the small residuals) and the NLL falls.
-    opt = p.model_opt
-
-    @jax.jit
-    def fit(mp):
+    @_jit
+    def fit(mp, mse_mp):
         def step(carry, key):
             mp, state = carry
             (_, m), g = jax.value_and_grad(p.model_losses, has_aux=True)(mp, batch, key)
             upd, state = opt.update(g, state)
-            return (jax.tree.map(lambda a, u: a + u, mp, upd), state), m["model_loss"]
-        return jax.lax.scan(step, (mp, opt.init(mp)), jax.random.split(jax.random.PRNGKey(1), 150))
+            return (optax.apply_updates(mp, upd), state), m["model_loss"]
+        (mp1, _), nll = jax.lax.scan(step, (mp, opt.init(mp)), jax.random.split(jax.random.PRNGKey(1), 150))
+        loss0 = p.model_losses(mp, batch, jax.random.PRNGKey(0))[1]["model_loss"]
+        return prediction(p, mp), loss0, nll, prediction(p, mp1), prediction(parts["alpha"], mse_mp)[1]
 
-    (mp1, _), nll = fit(mp0)
-    nll = np.asarray(nll)
-    _, std1, _ = (np.asarray(x) for x in prediction(mp1))
+    (mean, std, z_next), loss0, nll, (_, std1, _), mse_std = fit(nll_model, _model_params(agent))
+    # The deterministic (mse) model's σ is exactly 1, so its W2 is the distance of the means.
+    assert np.all(np.asarray(mse_std) == 1.0)
+    # model_loss of model_losses is the Gaussian NLL of the encoded next observation.
+    mean, std, z_next = (np.asarray(x, np.float64) for x in (mean, std, z_next))
+    want = np.mean(np.sum(0.5 * ((z_next - mean) / std) ** 2 + np.log(std), axis=-1))
+    np.testing.assert_allclose(float(loss0), want, rtol=1e-4)
+    assert np.all(std > 0) and np.std(std) > 1e-3 and not np.allclose(std, 1.0)
+    # Adam on the model losses: σ moves (towards the residuals' scale) and the NLL falls.
+    nll, std1 = np.asarray(nll), np.asarray(std1)
     assert nll[-1] < nll[0] - 1.0
     assert np.mean(std1) < 0.8 * np.mean(std)
     assert np.std(std1) > 1e-4

@@ -1,0 +1,571 @@
+"""`python -m hipjax bench`: where a training run's time goes, measured in one process.
+
+    python -m hipjax bench --env walker_run_v1 --algo sac [--steps N] [--quick] [--no_peer]
+
+K = the loop steps of one measurement (`--steps`, default the config's chunk_steps); the
+program is built with chunk_steps = K, one seed (the `seeds` rows cover 1, 2, 4, 8 seeds) and
+a warm-up of at most K/2 loop steps, so every chunk after the first is all updates. Each row is
+timed after a warm-up call (compile excluded) and reports the best of `repeats` calls (all
+samples are kept in the JSON):
+
+- simulation ceiling: the batched family step of the training members alone, random actions,
+  K steps in one jitted `lax.scan`.
+- update ceiling: `program.algo.update` alone, on a fixed random batch of the shape the
+  program passes ([T, B] for update="joint", [1, B] for "per_task"), K * updates-per-loop-step
+  updates in one scan.
+- matmul ceiling: float32 GFLOP/s of jitted [N, in] @ [in, out] matmuls for every Dense kernel
+  shape of the agent (N = the update's rows), combined weighted by each shape's FLOPs; the
+  update's FLOPs from XLA's cost analysis, and achieved update GFLOP/s over that ceiling.
+- program: `program.train_chunk` (compiled ahead of time), loop steps * T / s and updates/s.
+- efficiency: (K*T / simulation rate + K*u / update rate) / measured chunk time.
+- peer: Brax's SAC on the same family (Playground's domain-randomisation wrapper holding our
+  stacked training-member model), same envs, batch rows, updates per env step, widths, action
+  repeat and episode length; rate from two of its progress points (its compile excluded).
+- compile: chunk and evaluation compile seconds (`Program.compiled`).
+- seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed-chunk.
+
+No assertion on speed anywhere: targets are printed as PASS/MISS.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import functools
+import json
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hipjax import config as config_lib
+from hipjax.config import Config
+from hipjax.program import Program
+from hipjax.types import Transition
+
+SEED_COUNTS = (1, 2, 4, 8)
+QUICK_SEED_COUNTS = (1, 2)
+DEFAULT_OUT = os.path.join("experiments", "results", "bench")
+TARGETS = {"efficiency": 0.85, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
+MATMUL_FLOPS_PER_CALL = 2e9     # work per timed matmul call (~10-20 ms on a CPU core pair)
+
+
+# -- helpers --------------------------------------------------------------------------------------
+def _time_calls(fn: Callable[[Any], Any], arg: Any, repeats: int) -> tuple[Any, list[float]]:
+    """Calls arg = fn(arg) once untimed (warm-up), then `repeats` times timed (blocking)."""
+    arg = jax.block_until_ready(fn(arg))
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        arg = jax.block_until_ready(fn(arg))
+        samples.append(time.perf_counter() - t0)
+    return arg, samples
+
+
+def _flops(compiled) -> float | None:
+    """'flops' of a compiled executable's cost analysis (a dict, or a list of dicts in older JAX)."""
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:  # noqa: BLE001 - a backend without cost analysis
+        return None
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else None
+    if not cost or "flops" not in cost:
+        return None
+    flops = float(cost["flops"])
+    return flops if flops > 0 else None
+
+
+def bench_config(config: Config, steps: int | None = None) -> Config:
+    """The config the bench builds: chunk_steps = K, one seed, warm-up inside the first chunk."""
+    k = int(steps or config.chunk_steps)
+    if k < 1:
+        raise ValueError(f"--steps must be >= 1, got {k}")
+    warmup = max(1, min(config.warmup_steps, k // 2))
+    return config_lib.replace(config, chunk_steps=k, steps=k, eval_every=k, checkpoint_every=k,
+                              warmup_steps=warmup, seeds=1)
+
+
+def updates_per_loop_step(config: Config, members: int) -> int:
+    return config.updates_per_step * (1 if config.update == "joint" else members)
+
+
+def update_batch_shape(config: Config, members: int) -> tuple[int, int]:
+    """The [T, B] of one `algo.update` call as the program makes it."""
+    return (members if config.update == "joint" else 1, config.batch_size)
+
+
+def random_batch(key, shape, obs_size: int, action_size: int, members) -> Transition:
+    k_obs, k_act, k_rew, k_next = jax.random.split(key, 4)
+    t, b = shape
+    member = jnp.broadcast_to(jnp.asarray(members[:t], jnp.int32)[:, None], (t, b))
+    return Transition(obs=jax.random.normal(k_obs, (t, b, obs_size)),
+                      action=jax.random.uniform(k_act, (t, b, action_size), minval=-1.0, maxval=1.0),
+                      reward=jax.random.normal(k_rew, (t, b)),
+                      next_obs=jax.random.normal(k_next, (t, b, obs_size)),
+                      terminated=jnp.zeros((t, b)), truncated=jnp.zeros((t, b)), member=member)
+
+
+def kernel_shapes(agent) -> dict[tuple[int, int], int]:
+    """Distinct 2-D Dense kernel shapes (in, out) in the agent's pytree, with their counts
+    (parameters, targets and optimiser moments alike, so counts stay proportional to use)."""
+    shapes: dict[tuple[int, int], int] = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(agent)[0]:
+        last = path[-1] if path else None
+        name = getattr(last, "key", getattr(last, "name", None))
+        if name == "kernel" and getattr(leaf, "ndim", 0) == 2:
+            shape = tuple(int(d) for d in leaf.shape)
+            shapes[shape] = shapes.get(shape, 0) + 1
+    return shapes
+
+
+# -- rows -----------------------------------------------------------------------------------------
+def simulation_ceiling(program: Program, k: int, repeats: int, key) -> dict:
+    fam, model = program.family, program.train_model
+    t = len(program.train_members)
+    k_reset, k_run = jax.random.split(key)
+    state = fam.reset_members(model, k_reset, program.train_members)
+
+    @jax.jit
+    def run(carry):
+        state, key = carry
+        key, sub = jax.random.split(key)
+
+        def body(s, k_step):
+            action = jax.random.uniform(k_step, (t, fam.action_size), minval=-1.0, maxval=1.0)
+            return fam.step_members(model, s, action), None
+
+        state, _ = jax.lax.scan(body, state, jax.random.split(sub, k))
+        return state, key
+
+    _, samples = _time_calls(run, (state, k_run), repeats)
+    best = min(samples)
+    return {"env_steps_per_s": k * t / best, "seconds": samples, "loop_steps": k, "members": t}
+
+
+def update_ceiling(program: Program, n_updates: int, repeats: int, key) -> dict:
+    cfg, fam, algo = program.config, program.family, program.algo
+    t = len(program.train_members)
+    shape = update_batch_shape(cfg, t)
+    k_agent, k_batch, k_run = jax.random.split(key, 3)
+    agent = jax.jit(algo.init)(k_agent)
+    batch = random_batch(k_batch, shape, fam.obs_size, fam.action_size, program.train_members)
+
+    flops = _flops(jax.jit(algo.update).lower(agent, batch, k_run).compile())
+
+    @functools.partial(jax.jit, donate_argnums=0)
+    def run(carry, batch):
+        agent, key = carry
+        key, sub = jax.random.split(key)
+        agent, metrics = jax.lax.scan(lambda a, kk: algo.update(a, batch, kk), agent,
+                                      jax.random.split(sub, n_updates))
+        return agent, key
+
+    _, samples = _time_calls(lambda c: run(c, batch), (agent, k_run), repeats)
+    best = min(samples)
+    return {"updates_per_s": n_updates / best, "seconds": samples, "updates": n_updates,
+            "batch_shape": list(shape), "flops_per_update": flops, "kernel_shapes": kernel_shapes(agent)}
+
+
+def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, key) -> dict:
+    """Per kernel shape (in, out): GFLOP/s of [rows, in] @ [in, out] float32, R products per
+    jitted call (each on one of 4 distinct inputs, so nothing is loop-invariant). Combined:
+    total FLOPs / total time of one product per kernel occurrence at the measured rates."""
+    per_shape = []
+    for (din, dout), count in sorted(shapes.items()):
+        k_x, k_w, key = jax.random.split(key, 3)
+        xs = jax.random.normal(k_x, (4, rows, din), jnp.float32)
+        w = jax.random.normal(k_w, (din, dout), jnp.float32) / math.sqrt(din)
+        flops_one = 2.0 * rows * din * dout
+        r = int(min(20_000, max(4, math.ceil(MATMUL_FLOPS_PER_CALL / flops_one))))
+
+        @jax.jit
+        def run(acc, xs=xs, w=w, r=r):
+            def body(acc, i):
+                x = jax.lax.dynamic_index_in_dim(xs, i % xs.shape[0], keepdims=False)
+                return acc + jnp.dot(x, w, precision=jax.lax.Precision.DEFAULT), None
+
+            acc, _ = jax.lax.scan(body, acc, jnp.arange(r))
+            return acc
+
+        _, samples = _time_calls(run, jnp.zeros((rows, dout), jnp.float32), repeats)
+        per_shape.append({"in": din, "out": dout, "count": count, "products_per_call": r,
+                          "gflops": r * flops_one / min(samples) / 1e9, "seconds": samples})
+    work = sum(s["count"] * 2.0 * rows * s["in"] * s["out"] for s in per_shape)
+    seconds = sum(s["count"] * 2.0 * rows * s["in"] * s["out"] / (s["gflops"] * 1e9) for s in per_shape)
+    return {"gflops": work / seconds / 1e9 if seconds else float("nan"),
+            "peak_gflops": max((s["gflops"] for s in per_shape), default=float("nan")),
+            "rows": rows, "shapes": per_shape}
+
+
+def program_rates(program: Program, repeats: int, key, *, with_eval_compile: bool) -> dict:
+    """Compiles the chunk (and the evaluation if asked), runs one warm-up chunk, then times
+    `repeats` chunks, each of which must be all updates."""
+    cfg = program.config
+    k = cfg.chunk_steps
+    t = len(program.train_members)
+    state = program.init(key)
+    jax.block_until_ready(state)
+    if with_eval_compile:
+        chunk, _, compile_times = program.compiled(state)
+    else:
+        t0 = time.perf_counter()
+        chunk = program.train_chunk.lower(state).compile()
+        compile_times = {"compile_chunk_s": time.perf_counter() - t0}
+    updates_seen = []
+
+    def call(state):
+        state, summary = chunk(state)
+        updates_seen.append(np.asarray(jax.device_get(summary["updates"])))
+        return state
+
+    state, samples = _time_calls(call, state, repeats)
+    for seen in updates_seen[1:]:
+        if not np.all(seen == k):
+            raise RuntimeError(f"bench: a timed chunk was not all updates ({seen} of {k} loop steps); "
+                               "warmup_steps must end inside the first chunk")
+    del state
+    best = min(samples)
+    u = updates_per_loop_step(cfg, t)
+    return {"seeds": cfg.seeds, "env_steps_per_s": cfg.seeds * k * t / best,
+            "updates_per_s": cfg.seeds * k * u / best, "seconds": samples,
+            "seconds_per_seed": best / cfg.seeds, **compile_times}
+
+
+# -- the Brax peer --------------------------------------------------------------------------------
+@contextlib.contextmanager
+def _brax_device_put_replicated():
+    """Brax 0.14.2 calls `jax.device_put_replicated`, which JAX >= 0.10 no longer has
+    (google/brax#671, open upstream). For the peer run only, it becomes a `jax.device_put` of
+    stacked copies over a mesh whose axis is named 'i' - Brax's pmap axis name; another name
+    makes Brax's evaluator recompile at every evaluation (shared/PITFALLS.md)."""
+
+    def device_put_replicated(x, devices):
+        devices = list(devices)
+        mesh = jax.sharding.Mesh(np.array(devices), ("i",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("i"))
+        return jax.tree.map(lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+    sentinel = object()
+    old = vars(jax).get("device_put_replicated", sentinel)
+    jax.device_put_replicated = device_put_replicated
+    try:
+        yield
+    finally:
+        if old is sentinel:
+            del jax.device_put_replicated
+        else:
+            jax.device_put_replicated = old
+
+
+def peer_settings(program: Program) -> dict:
+    """Brax SAC arguments that give it our work per env step."""
+    cfg, fam = program.config, program.family
+    t = len(program.train_members)
+    rows = update_batch_shape(cfg, t)
+    return {
+        "num_envs": t, "num_eval_envs": t,
+        "batch_size": rows[0] * rows[1],
+        "grad_updates_per_step": updates_per_loop_step(cfg, t),
+        "hidden_layer_sizes": tuple(cfg.sac.hidden),
+        "action_repeat": fam.action_repeat,
+        # Brax's EpisodeWrapper counts physics control steps (+action_repeat per agent step).
+        "episode_length": fam.episode_length * fam.action_repeat,
+        "min_replay_size": t * cfg.warmup_steps,
+        "max_replay_size": t * cfg.replay_capacity,
+        "learning_rate": cfg.sac.critic_lr, "discounting": cfg.sac.discount, "tau": cfg.sac.critic_tau,
+    }
+
+
+def peer_rates(program: Program, repeats: int) -> dict:
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac_train
+    from mujoco_playground._src import wrapper
+
+    cfg, fam = program.config, program.family
+    k = cfg.chunk_steps
+    s = peer_settings(program)
+    t, ar = s["num_envs"], s["action_repeat"]
+    epochs = repeats + 1                                   # the first includes Brax's compile
+    prefill_env_steps = -(-s["min_replay_size"] // t) * t * ar
+    num_timesteps = prefill_env_steps + epochs * k * t * ar
+    model, axes = program.train_model, fam.model_axes
+    points = []
+
+    def progress(step, metrics):
+        points.append({"step": int(step), "walltime": float(metrics.get("training/walltime", float("nan"))),
+                       "sps": float(metrics.get("training/sps", float("nan"))), "clock": time.perf_counter()})
+
+    t0 = time.perf_counter()
+    with _brax_device_put_replicated():
+        sac_train.train(
+            environment=fam._task, num_timesteps=num_timesteps, episode_length=s["episode_length"],
+            wrap_env_fn=wrapper.wrap_for_brax_training, action_repeat=ar, num_envs=t,
+            num_eval_envs=s["num_eval_envs"], learning_rate=s["learning_rate"],
+            discounting=s["discounting"], seed=cfg.seed, batch_size=s["batch_size"],
+            num_evals=epochs + 1, normalize_observations=False, tau=s["tau"],
+            min_replay_size=s["min_replay_size"], max_replay_size=s["max_replay_size"],
+            grad_updates_per_step=s["grad_updates_per_step"], deterministic_eval=True,
+            network_factory=functools.partial(sac_networks.make_sac_networks,
+                                              hidden_layer_sizes=s["hidden_layer_sizes"]),
+            progress_fn=progress,
+            # Playground's wrapper swaps this stacked model into the task inside its vmap.
+            randomization_fn=lambda sys, rng: (model, axes))
+    total = time.perf_counter() - t0
+    trained = [p for p in points if p["step"] > 0]         # after each epoch (the first: step 0)
+    seconds = [b["walltime"] - a["walltime"] for a, b in zip(trained, trained[1:])]
+    steps = [(b["step"] - a["step"]) // ar for a, b in zip(trained, trained[1:])]
+    if not seconds:
+        raise RuntimeError(f"bench: Brax reported {len(points)} progress points; need two after training")
+    rates = [n / sec for n, sec in zip(steps, seconds)]
+    best = max(rates)
+    return {"env_steps_per_s": best, "updates_per_s": best / t * s["grad_updates_per_step"],
+            "seconds": seconds, "agent_steps_per_epoch": steps,
+            "brax_sps_over_action_repeat": [p["sps"] / ar for p in trained[1:]],
+            "wall_s": total, "first_epoch_walltime_s": trained[0]["walltime"],
+            "settings": {k_: list(v) if isinstance(v, tuple) else v for k_, v in s.items()}}
+
+
+# -- the whole bench ------------------------------------------------------------------------------
+def machine_info() -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    import jaxlib
+
+    info = {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "jax": jax.__version__, "jaxlib": getattr(jaxlib, "__version__", "?"),
+            "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]}
+    try:
+        info["cores_usable"] = len(os.sched_getaffinity(0))
+    except AttributeError:
+        pass
+    for mod in ("brax", "mujoco"):
+        try:
+            info[mod] = __import__(mod).__version__
+        except Exception:  # noqa: BLE001
+            info[mod] = None
+    try:
+        info["load_average"] = list(os.getloadavg())
+    except OSError:
+        pass
+    return info
+
+
+def _row(name, value, unit, detail=""):
+    return {"name": name, "value": value, "unit": unit, "detail": detail}
+
+
+def _fmt(value, unit=""):
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    if unit in ("", "x") or abs(value) < 10:
+        return f"{value:.3g}" if unit != "s" else f"{value:.1f}"
+    return f"{value:,.0f}"
+
+
+def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: bool = True,
+        repeats: int | None = None, out_dir: str | None = DEFAULT_OUT, command: str | None = None,
+        program: Program | None = None, log: Callable[[str], None] | None = print) -> dict:
+    """Runs every row in this process and returns the record (also written under `out_dir`
+    as <env>-<algo>.json/.md unless out_dir is None). `program` may be a Program built with
+    `bench_config(config, steps)` to reuse its family."""
+    from hipjax import trainer
+
+    cfg = bench_config(config, steps)
+    repeats = int(repeats or (2 if quick else 3))
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    seed_counts = QUICK_SEED_COUNTS if quick else SEED_COUNTS
+    say = log or (lambda _msg: None)
+    if program is None:
+        program = trainer.build(cfg)
+    elif program.config != cfg:
+        raise ValueError("bench: `program` was built from another config; build it from bench_config(config, steps)")
+    fam = program.family
+    k, t = cfg.chunk_steps, len(program.train_members)
+    u = updates_per_loop_step(cfg, t)
+    key = jax.random.PRNGKey(cfg.seed)
+    k_sim, k_upd, k_mm, k_prog, k_seeds = jax.random.split(key, 5)
+    record: dict = {
+        "env": cfg.env.name, "algo": cfg.algo, "command": command or _command(),
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "machine": machine_info(), "loop_steps": k, "members": t, "updates_per_loop_step": u,
+        "repeats": repeats, "statistic": "best of repeats (min time)", "quick": quick,
+        "config": cfg.to_dict(),
+    }
+
+    say(f"bench: {cfg.algo} on {cfg.env.name}, K={k} loop steps x {t} members, {u} update(s) per loop "
+        f"step, best of {repeats}")
+    say("  simulation ceiling ...")
+    sim = simulation_ceiling(program, k, repeats, k_sim)
+    say("  update ceiling ...")
+    upd = update_ceiling(program, k * u, repeats, k_upd)
+    shape = upd.pop("kernel_shapes")
+    upd["kernel_shapes"] = [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]
+    say("  matmul ceiling ...")
+    rows_n = int(np.prod(upd["batch_shape"]))
+    mm = matmul_ceiling(shape, rows_n, repeats, k_mm)
+    say("  program (compiling the chunk and the evaluation) ...")
+    prog = program_rates(program, repeats, k_prog, with_eval_compile=True)
+
+    peer_rec = None
+    if peer and cfg.algo != "sac":
+        peer_rec = {"skipped": f"Brax's peer is SAC; this bench's algorithm is {cfg.algo}"}
+    elif peer:
+        say("  peer: Brax SAC ...")
+        peer_rec = peer_rates(program, repeats)
+        if cfg.env.fidelity != "fast":
+            peer_rec["note"] = f"fidelity={cfg.env.fidelity}'s observation/reward hooks are not applied in Brax's loop"
+    else:
+        peer_rec = {"skipped": "--no_peer"}
+
+    seeds = []
+    for n in seed_counts:
+        if n == 1:
+            rec = {k_: prog[k_] for k_ in ("seeds", "env_steps_per_s", "updates_per_s", "seconds",
+                                            "seconds_per_seed", "compile_chunk_s")}
+        else:
+            say(f"  seeds {n} ...")
+            p = Program(dataclasses.replace(cfg, seeds=n), fam)
+            rec = program_rates(p, repeats, k_seeds, with_eval_compile=False)
+            del p
+        seeds.append(rec)
+
+    # -- derived ----------------------------------------------------------------------------------
+    prog_s = min(prog["seconds"])
+    predicted = k * t / sim["env_steps_per_s"] + k * u / upd["updates_per_s"]
+    efficiency = predicted / prog_s
+    flops = upd["flops_per_update"]
+    achieved = flops * upd["updates_per_s"] / 1e9 if flops else None
+    mm_ratio = achieved / mm["gflops"] if achieved else None
+    peer_rate = peer_rec.get("env_steps_per_s") if peer_rec else None
+    peer_ratio = prog["env_steps_per_s"] / peer_rate if peer_rate else None
+    record["rows"] = {"simulation_ceiling": sim, "update_ceiling": upd, "matmul_ceiling": mm,
+                      "program": prog, "peer": peer_rec, "seeds": seeds,
+                      "efficiency": {"value": efficiency, "predicted_s": predicted, "measured_s": prog_s},
+                      "update_gflops": {"achieved": achieved, "over_matmul_ceiling": mm_ratio},
+                      "compile": {"chunk_s": prog["compile_chunk_s"], "evaluation_s": prog["compile_eval_s"]}}
+
+    table = [
+        _row("simulation ceiling", sim["env_steps_per_s"], "env-steps/s",
+             f"family step of {t} members alone, random actions, {k} steps in a scan"),
+        _row("update ceiling", upd["updates_per_s"], "updates/s",
+             f"algo.update alone on a random batch {upd['batch_shape']}, {k * u} in a scan"),
+        _row("matmul ceiling", mm["gflops"], "GFLOP/s",
+             f"f32 [{rows_n}, in]@[in, out] over {len(mm['shapes'])} kernel shape(s) (peak {_fmt(mm['peak_gflops'], 'GFLOP/s')}); "
+             + (f"update {flops / 1e9:.3g} GFLOP (XLA) -> {achieved:.3g} GFLOP/s = {mm_ratio:.2f} of ceiling"
+                if flops else "no XLA cost analysis")),
+        _row("program", prog["env_steps_per_s"], "env-steps/s",
+             f"train_chunk, {prog['updates_per_s']:.4g} updates/s ({k} loop steps x {t} members, 1 seed)"),
+        _row("efficiency", efficiency, "x",
+             f"predicted {predicted:.3g} s from the ceilings / measured {prog_s:.3g} s per chunk"),
+        _row("peer", peer_rate, "env-steps/s",
+             peer_rec.get("skipped") if peer_rec and "skipped" in peer_rec else
+             f"Brax 0.14.2 SAC, same family and work; program/peer = {peer_ratio:.2f}"),
+        _row("compile", prog["compile_chunk_s"], "s",
+             f"training chunk; evaluation {prog['compile_eval_s']:.1f} s"),
+    ]
+    for rec in seeds:
+        table.append(_row(f"seeds {rec['seeds']}", rec["env_steps_per_s"], "env-steps/s",
+                          f"all seeds together; {rec['seconds_per_seed']:.3g} s per seed-chunk"
+                          + (f", chunk compile {rec['compile_chunk_s']:.1f} s" if rec["seeds"] > 1 else "")))
+    record["table"] = table
+
+    per_seed = [rec["seconds_per_seed"] for rec in seeds]
+    falls = all(b < a for a, b in zip(per_seed, per_seed[1:]))
+    record["targets"] = [
+        _target("efficiency >= 0.85", efficiency >= TARGETS["efficiency"], f"{efficiency:.2f}"),
+        _target("program >= 1.2 x peer", None if peer_ratio is None else peer_ratio >= TARGETS["peer_ratio"],
+                "peer skipped" if peer_ratio is None else f"{peer_ratio:.2f} x"),
+        _target("chunk compile <= 60 s", prog["compile_chunk_s"] <= TARGETS["compile_chunk_s"],
+                f"{prog['compile_chunk_s']:.1f} s"),
+        _target("per-seed cost falls with seeds", falls,
+                ", ".join(f"{rec['seeds']}: {rec['seconds_per_seed']:.3g} s" for rec in seeds)),
+    ]
+    say(text_table(record))
+    if out_dir is not None:
+        record["files"] = write(record, out_dir)
+        say("wrote " + ", ".join(record["files"]))
+    return record
+
+
+def _target(name, ok, detail):
+    return {"target": name, "status": "SKIP" if ok is None else ("PASS" if ok else "MISS"), "detail": detail}
+
+
+def _command() -> str:
+    argv = sys.argv[1:] if sys.argv and sys.argv[0].endswith(("__main__.py", "hipjax")) else sys.argv
+    return "python -m hipjax " + " ".join(shlex.quote(a) for a in argv)
+
+
+# -- output ---------------------------------------------------------------------------------------
+def text_table(record: dict) -> str:
+    rows = record["table"]
+    w_name = max(len(r["name"]) for r in rows)
+    w_val = max(len(_fmt(r["value"], r["unit"])) for r in rows)
+    w_unit = max(len(r["unit"]) for r in rows)
+    lines = [f"{'row':<{w_name}}  {'value':>{w_val}}  {'unit':<{w_unit}}  detail"]
+    lines += [f"{r['name']:<{w_name}}  {_fmt(r['value'], r['unit']):>{w_val}}  {r['unit']:<{w_unit}}  {r['detail']}"
+              for r in rows]
+    lines.append("targets:")
+    lines += [f"  {t['status']:<4}  {t['target']} ({t['detail']})" for t in record["targets"]]
+    return "\n".join(lines)
+
+
+def markdown(record: dict) -> str:
+    m = record["machine"]
+    lines = [f"# Bench: {record['algo']} on {record['env']}", "",
+             f"- date: {record['date']}",
+             f"- machine: {m['cpu']}, {m['cores']} cores"
+             + (f" ({m['cores_usable']} usable)" if "cores_usable" in m else "")
+             + (f", load average {', '.join(f'{x:.1f}' for x in m['load_average'])} at the start" if "load_average" in m else ""),
+             f"- versions: jax {m['jax']}, jaxlib {m['jaxlib']}, brax {m['brax']}, mujoco {m['mujoco']}, "
+             f"Python {m['python']}, backend {m['backend']}",
+             f"- work: K = {record['loop_steps']} loop steps x {record['members']} training members, "
+             f"{record['updates_per_loop_step']} update(s) per loop step; {record['statistic']}, "
+             f"{record['repeats']} repeats after a warm-up call (compile excluded)",
+             "", "```", record["command"], "```", "",
+             "| row | value | unit | detail |", "|---|---:|---|---|"]
+    lines += [f"| {r['name']} | {_fmt(r['value'], r['unit'])} | {r['unit']} | {r['detail']} |" for r in record["table"]]
+    lines += ["", "| target | status | measured |", "|---|---|---|"]
+    lines += [f"| {t['target']} | {t['status']} | {t['detail']} |" for t in record["targets"]]
+    return "\n".join(lines) + "\n"
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.generic,)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write(record: dict, out_dir: str) -> list[str]:
+    os.makedirs(out_dir, exist_ok=True)
+    stem = os.path.join(out_dir, f"{record['env']}-{record['algo']}")
+    with open(stem + ".json", "w") as f:
+        json.dump(_jsonable({k: v for k, v in record.items() if k != "files"}), f, indent=2)
+    with open(stem + ".md", "w") as f:
+        f.write(markdown(record))
+    return [stem + ".json", stem + ".md"]
