@@ -60,7 +60,12 @@ MATMUL_FLOPS_PER_CALL = 2e9     # work per timed matmul call (~10-20 ms on a CPU
 
 # -- helpers --------------------------------------------------------------------------------------
 def _time_calls(fn: Callable[[Any], Any], arg: Any, repeats: int) -> tuple[Any, list[float]]:
-    """Calls arg = fn(arg) once untimed (warm-up), then `repeats` times timed (blocking)."""
+    """Calls arg = fn(arg) once untimed (warm-up), then `repeats` times timed (blocking).
+
+    `arg` is first committed to the default device: arrays made eagerly are uncommitted, jit's
+    outputs committed, and a jitted function called with both compiles twice (the second time
+    inside the first timed call)."""
+    arg = jax.device_put(arg, jax.devices()[0])
     arg = jax.block_until_ready(fn(arg))
     samples = []
     for _ in range(repeats):
@@ -331,6 +336,11 @@ def peer_rates(program: Program, repeats: int) -> dict:
             "seconds": seconds, "agent_steps_per_epoch": steps,
             "brax_sps_over_action_repeat": [p["sps"] / ar for p in trained[1:]],
             "wall_s": total, "first_epoch_walltime_s": trained[0]["walltime"],
+            "differences": [
+                f"Brax steps its actor and temperature every update and its target every update; ours every "
+                f"{cfg.sac.actor_update_period} and {cfg.sac.target_update_period}",
+                "Brax's auto-reset returns to a cached first state; ours resets afresh",
+                "Brax's SAC samples one replay index set per loop step (all updates), ours per update"],
             "settings": {k_: list(v) if isinstance(v, tuple) else v for k_, v in s.items()}}
 
 
@@ -380,7 +390,8 @@ def _fmt(value, unit=""):
 
 def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: bool = True,
         repeats: int | None = None, out_dir: str | None = DEFAULT_OUT, command: str | None = None,
-        program: Program | None = None, log: Callable[[str], None] | None = print) -> dict:
+        program: Program | None = None, seed_counts: tuple[int, ...] | None = None,
+        log: Callable[[str], None] | None = print) -> dict:
     """Runs every row in this process and returns the record (also written under `out_dir`
     as <env>-<algo>.json/.md unless out_dir is None). `program` may be a Program built with
     `bench_config(config, steps)` to reuse its family."""
@@ -390,10 +401,22 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     repeats = int(repeats or (2 if quick else 3))
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
-    seed_counts = QUICK_SEED_COUNTS if quick else SEED_COUNTS
+    seed_counts = tuple(seed_counts or (QUICK_SEED_COUNTS if quick else SEED_COUNTS))
+    if 1 not in seed_counts or any(n < 1 for n in seed_counts):
+        raise ValueError(f"seed_counts must hold 1 (the program row) and counts >= 1, got {seed_counts}")
+    seed_counts = tuple(sorted(set(seed_counts)))
     say = log or (lambda _msg: None)
+    phases: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def phase(name):
+        now = time.perf_counter()
+        phases[name] = now - clock[0]
+        clock[0] = now
+
     if program is None:
         program = trainer.build(cfg)
+        phase("build")
     elif program.config != cfg:
         raise ValueError("bench: `program` was built from another config; build it from bench_config(config, steps)")
     fam = program.family
@@ -413,15 +436,19 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         f"step, best of {repeats}")
     say("  simulation ceiling ...")
     sim = simulation_ceiling(program, k, repeats, k_sim)
+    phase("simulation_ceiling")
     say("  update ceiling ...")
     upd = update_ceiling(program, k * u, repeats, k_upd)
+    phase("update_ceiling")
     shape = upd.pop("kernel_shapes")
     upd["kernel_shapes"] = [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]
     say("  matmul ceiling ...")
     rows_n = int(np.prod(upd["batch_shape"]))
     mm = matmul_ceiling(shape, rows_n, repeats, k_mm)
+    phase("matmul_ceiling")
     say("  program (compiling the chunk and the evaluation) ...")
     prog = program_rates(program, repeats, k_prog, with_eval_compile=True)
+    phase("program")
 
     peer_rec = None
     if peer and cfg.algo != "sac":
@@ -429,6 +456,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     elif peer:
         say("  peer: Brax SAC ...")
         peer_rec = peer_rates(program, repeats)
+        phase("peer")
         if cfg.env.fidelity != "fast":
             peer_rec["note"] = f"fidelity={cfg.env.fidelity}'s observation/reward hooks are not applied in Brax's loop"
     else:
@@ -444,6 +472,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             p = Program(dataclasses.replace(cfg, seeds=n), fam)
             rec = program_rates(p, repeats, k_seeds, with_eval_compile=False)
             del p
+            phase(f"seeds_{n}")
         seeds.append(rec)
 
     # -- derived ----------------------------------------------------------------------------------
@@ -469,14 +498,17 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         _row("matmul ceiling", mm["gflops"], "GFLOP/s",
              f"f32 [{rows_n}, in]@[in, out] over {len(mm['shapes'])} kernel shape(s) (peak {_fmt(mm['peak_gflops'], 'GFLOP/s')}); "
              + (f"update {flops / 1e9:.3g} GFLOP (XLA) -> {achieved:.3g} GFLOP/s = {mm_ratio:.2f} of ceiling"
-                if flops else "no XLA cost analysis")),
+                if flops else "no XLA cost analysis")
+             + (" (XLA counts a cond's larger branch)" if flops else "")),
         _row("program", prog["env_steps_per_s"], "env-steps/s",
              f"train_chunk, {prog['updates_per_s']:.4g} updates/s ({k} loop steps x {t} members, 1 seed)"),
         _row("efficiency", efficiency, "x",
              f"predicted {predicted:.3g} s from the ceilings / measured {prog_s:.3g} s per chunk"),
         _row("peer", peer_rate, "env-steps/s",
              peer_rec.get("skipped") if peer_rec and "skipped" in peer_rec else
-             f"Brax 0.14.2 SAC, same family and work; program/peer = {peer_ratio:.2f}"),
+             f"Brax {record['machine']['brax']} SAC, {peer_rec['settings']['num_envs']} envs, batch "
+             f"{peer_rec['settings']['batch_size']}, {peer_rec['settings']['grad_updates_per_step']} update(s) "
+             f"per step; program/peer = {peer_ratio:.2f}"),
         _row("compile", prog["compile_chunk_s"], "s",
              f"training chunk; evaluation {prog['compile_eval_s']:.1f} s"),
     ]
@@ -485,6 +517,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                           f"all seeds together; {rec['seconds_per_seed']:.3g} s per seed-chunk"
                           + (f", chunk compile {rec['compile_chunk_s']:.1f} s" if rec["seeds"] > 1 else "")))
     record["table"] = table
+    record["phase_wall_s"] = phases
 
     per_seed = [rec["seconds_per_seed"] for rec in seeds]
     falls = all(b < a for a, b in zip(per_seed, per_seed[1:]))
@@ -497,6 +530,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         _target("per-seed cost falls with seeds", falls,
                 ", ".join(f"{rec['seeds']}: {rec['seconds_per_seed']:.3g} s" for rec in seeds)),
     ]
+    record["wall_s"] = sum(phases.values())
     say(text_table(record))
     if out_dir is not None:
         record["files"] = write(record, out_dir)

@@ -6,6 +6,8 @@ import dataclasses
 import datetime
 import json
 import os
+import signal
+import threading
 import time
 from typing import Any
 
@@ -30,6 +32,19 @@ class Result:
     metrics: list[dict]       # one record per chunk
     evaluations: list[dict]   # one record per evaluation
     timings: dict
+
+
+def _sigterm_as_interrupt():
+    """A batch system's SIGTERM saves like Ctrl-C. (A job started with `&` from a script ignores
+    SIGINT, so there only SIGTERM reaches it.) Returns the previous handler, or None off the
+    main thread where handlers cannot be set."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def split_returns(returns: np.ndarray, split: dict) -> dict:
@@ -112,6 +127,7 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     bar = runlog.Progress(config.steps, step, transitions_per_step) if progress else None
     metrics_log, evals = [], []
     train_time = eval_time = 0.0
+    previous_sigterm = _sigterm_as_interrupt()
     try:
         while step < config.steps:
             t0 = time.perf_counter()
@@ -154,6 +170,8 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                   "continue with --resume")
         raise
     finally:
+        if previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, previous_sigterm)
         if bar is not None:
             bar.close()
     timings.update(train_s=train_time, eval_s=eval_time)

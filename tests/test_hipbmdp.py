@@ -88,16 +88,19 @@ def batch():
     return _make_batch(jax.random.PRNGKey(1))
 
 
-def _warm(adam_state, key):
+def _warm(opt_state, key):
     """Non-zero Adam moments and count. Adam's first step is ~lr·sign(g), which would hide a
     gradient that changed in magnitude only; from this state it shows."""
-    adam, rest = adam_state[0], adam_state[1:]
-    leaves, tree = jax.tree.flatten(adam.mu)
-    keys = jax.random.split(key, 2 * len(leaves))
-    mu = [1e-2 * jax.random.normal(k, x.shape) for k, x in zip(keys[::2], leaves)]
-    nu = [1e-4 * jax.random.uniform(k, x.shape, minval=0.5, maxval=2.0) for k, x in zip(keys[1::2], leaves)]
-    return (adam._replace(count=jnp.int32(5), mu=jax.tree.unflatten(tree, mu),
-                          nu=jax.tree.unflatten(tree, nu)),) + tuple(rest)
+    def warm(adam):
+        if not isinstance(adam, optax.ScaleByAdamState):
+            return adam
+        leaves, tree = jax.tree.flatten(adam.mu)
+        keys = jax.random.split(key, 2 * len(leaves))
+        mu = [1e-2 * jax.random.normal(k, x.shape) for k, x in zip(keys[::2], leaves)]
+        nu = [1e-4 * jax.random.uniform(k, x.shape, minval=0.5, maxval=2.0) for k, x in zip(keys[1::2], leaves)]
+        return adam._replace(count=jnp.int32(5), mu=jax.tree.unflatten(tree, mu), nu=jax.tree.unflatten(tree, nu))
+
+    return jax.tree.map(warm, opt_state, is_leaf=lambda x: isinstance(x, optax.ScaleByAdamState))
 
 
 @pytest.fixture(scope="module")
@@ -206,8 +209,26 @@ def test_bisim_gradient_reaches_only_psi(parts, agent, nll_model, batch):
         theta = p.theta(mp["psi"], batch.member)
         return p.alpha_psi * p.bisim_loss(mp, z, batch, theta, jax.random.PRNGKey(3))
 
-    all_grads = _jit(lambda models: {name: jax.grad(weighted_bisim)(mp, parts[name])
-                                        for name, mp in models.items()})(models)
+    def reference(psi, mp, p):
+        """eq. 2 with T red: the W2 between T's predictions is a constant; ψ learns through ‖θ1 − θ2‖ only."""
+        key = jax.random.PRNGKey(3)
+        z = p.encoder.apply(mp["encoder"], batch.obs)
+        member2 = p.partner_members(key, batch.member)
+        theta1, theta2 = p.theta(psi, batch.member), p.theta(psi, member2)
+        const = jax.lax.stop_gradient
+        m1, s1 = p.dynamics.apply(mp["dynamics"], z, batch.action, const(theta1))
+        m2, s2 = p.dynamics.apply(mp["dynamics"], z, batch.action, const(theta2))
+        w2 = const(jnp.sqrt(jnp.sum((m1 - m2) ** 2 + (s1 - s2) ** 2, -1)))
+        distance = jnp.sqrt(jnp.sum((theta1 - theta2) ** 2, -1))
+        return p.alpha_psi * jnp.mean((distance - w2) ** 2)
+
+    all_grads, ref = _jit(lambda models: (
+        {name: jax.grad(weighted_bisim)(mp, parts[name]) for name, mp in models.items()},
+        {name: jax.grad(reference)(models[name]["psi"], models[name], parts[name]) for name in ("alpha", "nll")}
+    ))(models)
+    for name, want in ref.items():
+        for (path, x), y in zip(_leaves_with_paths(all_grads[name]["psi"]), jax.tree.leaves(want)):
+            np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-7, err_msg=f"{name} {jax.tree_util.keystr(path)}")
     for name, grads in all_grads.items():
         assert parts[name].alpha_psi == ALPHA
         assert set(grads) == {"encoder", "psi", "dynamics", "reward"}

@@ -125,3 +125,20 @@ def test_config_validation_names_the_field(overrides, field):
 def test_unknown_family_lists_the_known_ones():
     with pytest.raises(ValueError, match="walker_run_v1"):
         hipjax.EnvConfig(name="walker_fly")
+
+
+def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tmp_path):
+    import signal
+    import threading
+
+    run = str(tmp_path / "i")
+    long = dataclasses.replace(TINY, steps=4000, eval_every=4000, checkpoint_every=4000, out=run)
+    hipjax.train(dataclasses.replace(long, steps=20), progress=False, program=program)  # compiled, saved at 20
+    threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
+    with pytest.raises(KeyboardInterrupt):
+        hipjax.train(long, resume=True, progress=False, program=program)
+    saved = checkpoint.manager(run).latest_step()
+    assert 20 < saved < 4000 and saved % TINY.chunk_steps == 0
+    resumed = hipjax.train(dataclasses.replace(long, steps=saved + 20), resume=True, progress=False,
+                           program=program)
+    assert int(resumed.state.step) == saved + 20

@@ -1,0 +1,139 @@
+"""The bench's plumbing on a tiny config: every row, the files, the CLI, the Brax patch.
+No speed is asserted. The Brax peer compiles for ~2 minutes here, so its end-to-end test runs
+only with HIPJAX_TEST_PEER=1."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hipjax
+from hipjax import bench, cli
+
+TINY = hipjax.Config(
+    env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), batch_size=8, replay_capacity=64,
+    warmup_steps=5, eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
+ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer", "compile",
+        "seeds 1", "seeds 2")
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    lines = []
+    record = bench.run(TINY, steps=20, quick=True, peer=False, out_dir=str(out),
+                       command="python -m hipjax bench --env cartpole_swingup_v0 --quick", log=lines.append)
+    return record, out, "\n".join(lines)
+
+
+def test_every_row_is_measured_and_printed(result):
+    record, _, printed = result
+    names = [r["name"] for r in record["table"]]
+    assert names == list(ROWS)
+    for name in ROWS:
+        assert name in printed
+    values = {r["name"]: r["value"] for r in record["table"]}
+    for name in ROWS:
+        if name != "peer":
+            assert np.isfinite(values[name]) and values[name] > 0, name
+    assert values["peer"] is None and "skipped" in record["rows"]["peer"]
+    rows = record["rows"]
+    assert rows["update_ceiling"]["batch_shape"] == [4, 8]           # joint: [T, B]
+    assert rows["update_ceiling"]["flops_per_update"] > 0
+    assert rows["matmul_ceiling"]["rows"] == 32
+    assert {(s["in"], s["out"]) for s in rows["matmul_ceiling"]["shapes"]} >= {(16, 16)}
+    assert rows["compile"]["chunk_s"] > 0 and rows["compile"]["evaluation_s"] > 0
+    assert [s["seeds"] for s in rows["seeds"]] == [1, 2]
+    assert len(rows["program"]["seconds"]) == record["repeats"] == 2
+    assert record["loop_steps"] == 20 and record["members"] == 4
+
+
+def test_targets_are_reported_not_asserted(result):
+    record, _, printed = result
+    targets = {t["target"]: t["status"] for t in record["targets"]}
+    assert set(targets) == {"efficiency >= 0.85", "program >= 1.2 x peer", "chunk compile <= 60 s",
+                            "per-seed cost falls with seeds"}
+    assert targets["program >= 1.2 x peer"] == "SKIP"
+    assert all(s in ("PASS", "MISS", "SKIP") for s in targets.values())
+    assert "targets:" in printed
+
+
+def test_json_and_markdown_are_written(result):
+    record, out, _ = result
+    stem = os.path.join(str(out), "cartpole_swingup_v0-sac")
+    assert record["files"] == [stem + ".json", stem + ".md"]
+    with open(stem + ".json") as f:
+        saved = json.load(f)
+    assert saved["command"] == "python -m hipjax bench --env cartpole_swingup_v0 --quick"
+    machine = saved["machine"]
+    assert machine["cpu"] and machine["cores"] >= 1 and machine["jax"] == jax.__version__
+    assert saved["date"] and saved["config"]["chunk_steps"] == 20
+    assert [r["name"] for r in saved["table"]] == list(ROWS)
+    with open(stem + ".md") as f:
+        md = f.read()
+    assert saved["command"] in md and machine["cpu"] in md and f"jax {jax.__version__}" in md
+    for name in ROWS:
+        assert f"| {name} |" in md
+
+
+def test_bench_config_makes_every_timed_chunk_all_updates():
+    cfg = bench.bench_config(hipjax.Config(), 50)
+    assert (cfg.chunk_steps, cfg.seeds, cfg.eval_every) == (50, 1, 50)
+    assert 1 <= cfg.warmup_steps <= 25
+    per_task = hipjax.replace(hipjax.Config(), update="per_task", updates_per_step=2)
+    assert bench.updates_per_loop_step(per_task, 4) == 8 and bench.update_batch_shape(per_task, 4) == (1, 128)
+
+
+def test_flops_reads_a_dict_or_a_list():
+    class Compiled:
+        def __init__(self, cost):
+            self.cost = cost
+
+        def cost_analysis(self):
+            return self.cost
+
+    assert bench._flops(Compiled({"flops": 12.0})) == 12.0
+    assert bench._flops(Compiled([{"flops": 3.0}])) == 3.0
+    assert bench._flops(Compiled([])) is None and bench._flops(Compiled({})) is None
+
+
+def test_brax_patch_replicates_over_axis_i_and_is_removed_after():
+    had = "device_put_replicated" in vars(jax)
+    with bench._brax_device_put_replicated():
+        out = jax.device_put_replicated({"a": jnp.arange(3.0), "b": 1}, jax.local_devices())
+    n = len(jax.local_devices())
+    assert out["a"].shape == (n, 3) and out["b"].shape == (n,)
+    np.testing.assert_array_equal(np.asarray(out["a"])[0], [0.0, 1.0, 2.0])
+    assert out["a"].sharding.mesh.axis_names == ("i",)
+    assert ("device_put_replicated" in vars(jax)) == had
+
+
+def test_cli_passes_bench_flags(monkeypatch, tmp_path):
+    seen = {}
+
+    def fake_run(config, **kwargs):
+        seen.update(config=config, **kwargs)
+        return {"table": [], "targets": []}
+
+    monkeypatch.setattr(bench, "run", fake_run)
+    argv = ["bench", "--env", "cartpole_swingup_v0", "--algo", "sac", "--steps", "40", "--quick", "--no_peer",
+            "--sac.hidden", "16,16", "--bench_out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    assert seen["steps"] == 40 and seen["quick"] and not seen["peer"] and seen["out_dir"] == str(tmp_path)
+    assert seen["config"].env.name == "cartpole_swingup_v0" and seen["config"].sac.hidden == (16, 16)
+    assert seen["command"] == "python -m hipjax " + " ".join(argv)
+
+
+@pytest.mark.skipif(os.environ.get("HIPJAX_TEST_PEER") != "1", reason="Brax compiles ~2 min; HIPJAX_TEST_PEER=1")
+def test_peer_runs_brax_sac_on_the_family():
+    from hipjax import trainer
+
+    program = trainer.build(bench.bench_config(TINY, 20))
+    rec = bench.peer_rates(program, 1)
+    assert rec["env_steps_per_s"] > 0 and rec["agent_steps_per_epoch"] == [80]
+    assert rec["settings"]["num_envs"] == 4 and rec["settings"]["batch_size"] == 32
+    assert rec["settings"]["episode_length"] == 50                  # 25 agent steps x action repeat 2
+    assert "device_put_replicated" not in vars(jax)
