@@ -137,7 +137,8 @@ def simulation_ceiling(program: Program, k: int, repeats: int, key) -> dict:
     fam, model = program.family, program.train_model
     t = len(program.train_members)
     k_reset, k_run = jax.random.split(key)
-    state = fam.reset_members(model, k_reset, program.train_members)
+    # Jitted: run eagerly, MJX's reset compiles op by op (hundreds of tiny compiles).
+    state = jax.jit(lambda kk: fam.reset_members(model, kk, program.train_members))(k_reset)
 
     @jax.jit
     def run(carry):
