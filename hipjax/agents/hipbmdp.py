@@ -54,6 +54,10 @@ class Parts:
         self.uses_task_encoder = config.algo != "deepmdp"
         self.theta_dim = h.theta_dim if self.uses_task_encoder else 0
         self.alpha_psi = config.alpha_psi() if self.uses_task_encoder else 0.0
+        if self.alpha_psi > 0 and len(self.train_members) < 2:
+            raise ValueError(f"{config.algo}: the task-bisimulation loss pairs two different training "
+                             f"members, but env.train_members has {len(self.train_members)}; train on "
+                             "at least two members or use hipbmdp_nobisim")
         self.encoder = StateEncoder((h.encoder_hidden,), h.latent_dim)
         self.psi = TaskEncoder(NUM_IDS, h.theta_dim, h.psi_hidden, h.theta_dim)
         self.dynamics = GaussianDynamics(h.model_hidden, h.latent_dim, learn_std=h.model_loss == "nll")
