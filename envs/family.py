@@ -236,10 +236,6 @@ class Family:
         return wrappers.auto_reset(stepped, fresh, terminated | truncated)
 
     # -- the batch ----------------------------------------------------------------------------
-    def _batch_shape(self):
-        m = len(self.members)
-        return (m,) if self.envs_per_member is None else (m, self.envs_per_member)
-
     def _vmapped(self, fn, nested: bool, model_axes):
         inner = jax.vmap(fn, in_axes=(None, 0, 0)) if nested else fn
         return jax.vmap(inner, in_axes=(model_axes, 0, 0))

@@ -225,10 +225,6 @@ class Config:
                  f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.checkpoint_every}")
 
     # -- derived --------------------------------------------------------------------------------
-    @property
-    def family_key(self) -> str:
-        return self.env.name
-
     def alpha_psi(self) -> float:
         if self.algo == "hipbmdp_nobisim":
             return 0.0

@@ -43,7 +43,6 @@ from hipjax import losses
 from hipjax.agents import sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import DISTRAL_ALPHA, Config
-from hipjax.networks import TanhGaussianActor
 from hipjax.types import Transition
 
 NUM_IDS = len(envs.MEMBERS)
