@@ -1,3 +1,20 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax
+import jax.numpy as jnp
+
+from hipjax.types import Transition
+
+
+def random_batch(key, members, batch: int, obs_size: int, action_size: int) -> Transition:
+    """A [T, B] update batch of random transitions whose row t belongs to members[t]."""
+    t = len(members)
+    k = jax.random.split(key, 4)
+    return Transition(obs=jax.random.normal(k[0], (t, batch, obs_size)),
+                      action=jax.random.uniform(k[1], (t, batch, action_size), minval=-1, maxval=1),
+                      reward=jax.random.normal(k[2], (t, batch)),
+                      next_obs=jax.random.normal(k[3], (t, batch, obs_size)),
+                      terminated=jnp.zeros((t, batch)), truncated=jnp.zeros((t, batch)),
+                      member=jnp.broadcast_to(jnp.asarray(members, jnp.int32)[:, None], (t, batch)))

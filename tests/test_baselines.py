@@ -7,12 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import random_batch
 
 import hipjax
 from hipjax import algorithms, optim
 from hipjax.agents import distral
 from hipjax.config import BaselineConfig, Config, SACConfig
-from hipjax.types import Transition
 
 OBS, ACT, T, B = 5, 2, 4, 8
 TRAIN = (0, 2, 5, 7)   # member ids != rows, so routing by id is exercised
@@ -202,13 +202,7 @@ def _config(algo):
 
 @pytest.fixture(scope="module")
 def batch():
-    k = jax.random.split(jax.random.PRNGKey(1), 4)
-    return Transition(obs=jax.random.normal(k[0], (T, B, OBS)),
-                      action=jax.random.uniform(k[1], (T, B, ACT), minval=-1, maxval=1),
-                      reward=jax.random.normal(k[2], (T, B)),
-                      next_obs=jax.random.normal(k[3], (T, B, OBS)),
-                      terminated=jnp.zeros((T, B)), truncated=jnp.zeros((T, B)),
-                      member=jnp.broadcast_to(jnp.asarray(TRAIN, jnp.int32)[:, None], (T, B)))
+    return random_batch(jax.random.PRNGKey(1), tuple(TRAIN), B, OBS, ACT)
 
 
 @pytest.fixture(scope="module")

@@ -4,13 +4,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import random_batch
 from scipy.stats import norm
 
 from hipjax import losses
 from hipjax.agents import sac
 from hipjax.config import SACConfig
 from hipjax.networks import MLP, TanhGaussianActor, TwinCritic
-from hipjax.types import Transition
 
 OBS, ACT, T, B = 4, 2, 2, 8
 # Distinct periods so a swapped schedule fails: step 2 trains the actor only, step 3 moves the target only.
@@ -38,13 +38,7 @@ def update():
 
 @pytest.fixture(scope="module")
 def batch():
-    k = jax.random.split(jax.random.PRNGKey(1), 4)
-    return Transition(obs=jax.random.normal(k[0], (T, B, OBS)),
-                      action=jax.random.uniform(k[1], (T, B, ACT), minval=-1, maxval=1),
-                      reward=jax.random.normal(k[2], (T, B)),
-                      next_obs=jax.random.normal(k[3], (T, B, OBS)),
-                      terminated=jnp.zeros((T, B)), truncated=jnp.zeros((T, B)),
-                      member=jnp.broadcast_to(jnp.arange(T, dtype=jnp.int32)[:, None], (T, B)))
+    return random_batch(jax.random.PRNGKey(1), tuple(range(T)), B, OBS, ACT)
 
 
 def _at_step(agent, step):
