@@ -63,13 +63,9 @@ def adapt_theta(parts, agent, theta0, obs, action, reward, eval_obs, eval_action
 
     def loss(theta):
         th = jnp.broadcast_to(theta, z[:-1].shape[:-1] + theta.shape[-1:])
-        mean, std = parts.dynamics.apply(agent.dynamics_params, z[:-1], action, th)
-        if h.model_loss == "nll":
-            per = jnp.sum(0.5 * ((z[1:] - mean) / std) ** 2 + jnp.log(std), -1)
-        else:
-            per = jnp.sum((mean - z[1:]) ** 2, -1)
-        r = parts.reward.apply(agent.reward_params, jnp.concatenate([mean, th], -1))[..., 0]
-        per = h.model_weight * per + h.reward_weight * (r - reward) ** 2
+        transition, reward_err = parts.per_sample_model_losses(
+            agent.dynamics_params, agent.reward_params, z[:-1], action, th, z[1:], reward)
+        per = h.model_weight * transition + h.reward_weight * reward_err
         return per.mean(0).sum()   # members independent: the sum keeps each member's gradient its own
 
     def errors(theta):

@@ -118,20 +118,26 @@ class Parts:
         shift = jax.random.randint(key, member.shape, 1, max(n, 2))
         return train[(position + shift) % n]
 
+    def per_sample_model_losses(self, dynamics_params, reward_params, z, action, theta, z_next, reward):
+        """(L_T, L_R) per sample: T's MSE on the mean (or Gaussian NLL) against the next latent,
+        and the reward model's squared error; shared by training and few-shot θ fitting."""
+        mean, std = self.dynamics.apply(dynamics_params, z, action, theta)
+        if self.h.model_loss == "nll":
+            transition = jnp.sum(0.5 * ((z_next - mean) / std) ** 2 + jnp.log(std), axis=-1)
+        else:
+            transition = jnp.sum((mean - z_next) ** 2, axis=-1)
+        reward_pred = self.reward.apply(reward_params, jnp.concatenate([mean, theta], -1))[..., 0]
+        return transition, (reward_pred - reward) ** 2
+
     def model_losses(self, model_params, batch: Transition, key) -> tuple[jax.Array, dict]:
         """model_weight·L_T + reward_weight·L_R + α_ψ·L_bisim on a [T, B] batch."""
         h = self.h
         enc = lambda o: self.encoder.apply(model_params["encoder"], o)
-        dyn = lambda z, a, th: self.dynamics.apply(model_params["dynamics"], z, a, th)
         z, z_next = enc(batch.obs), jax.lax.stop_gradient(enc(batch.next_obs))
         theta = self.theta(model_params["psi"], batch.member)
-        mean, std = dyn(z, batch.action, theta)
-        if h.model_loss == "nll":
-            transition = losses.gaussian_nll(mean, std, z_next)
-        else:
-            transition = jnp.mean(jnp.sum((mean - z_next) ** 2, axis=-1))
-        reward_pred = self.reward.apply(model_params["reward"], jnp.concatenate([mean, theta], -1))[..., 0]
-        reward = jnp.mean((reward_pred - batch.reward) ** 2)
+        transition, reward = self.per_sample_model_losses(
+            model_params["dynamics"], model_params["reward"], z, batch.action, theta, z_next, batch.reward)
+        transition, reward = jnp.mean(transition), jnp.mean(reward)
         total = h.model_weight * transition + h.reward_weight * reward
         metrics = {"model_loss": transition, "reward_loss": reward}
         if self.uses_task_encoder:
