@@ -2,7 +2,11 @@
 
     init(key) -> agent
     act(agent, obs[..., O], member[...], key, deterministic) -> action[..., A]
-    update(agent, batch: Transition[T, B, ...], key) -> (agent, metrics: dict of scalars)
+    update(agent, batch: Transition[T, B, ...], key, step) -> (agent, metrics: dict of scalars)
+
+`step` is the loop step (int32 scalar, shared by all seeds) that drives the periodic actor and
+target steps. Metrics named `actor_*` are measured on actor steps only (zeros elsewhere); the
+program averages them over those steps.
 
 `member` is the member id, the only task information an agent gets (HiP-MDP); an agent that
 conditions on θ maps ids of held-out members to its zero-shot θ itself.
@@ -31,7 +35,7 @@ def make(config, obs_size: int, action_size: int, train_members: tuple[int, ...]
             name=name,
             init=lambda key: sac.init(key, obs_size, action_size, cfg),
             act=lambda agent, obs, member, key, deterministic: sac.act(agent, cfg, obs, key, deterministic),
-            update=lambda agent, batch, key: sac.update(agent, cfg, batch, key),
+            update=lambda agent, batch, key, step: sac.update(agent, cfg, batch, key, step),
         )
     if name in ("hipbmdp", "hipbmdp_nobisim", "deepmdp"):
         from hipjax.agents import hipbmdp

@@ -21,6 +21,9 @@ samples are kept in the JSON):
 - peer: Brax's SAC on the same family (Playground's domain-randomisation wrapper holding our
   stacked training-member model), same envs, batch rows, updates per env step, widths, action
   repeat and episode length; rate from two of its progress points (its compile excluded).
+- program, peer schedule (SAC): the program with actor, temperature and target stepped on every
+  update, as Brax's SAC does, instead of the paper's every second loop step: the same FLOPs as
+  the peer, so program/peer is reported both ways.
 - compile: chunk and evaluation compile seconds (`Program.compiled`).
 - seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed-chunk.
 
@@ -161,18 +164,22 @@ def update_ceiling(program: Program, n_updates: int, repeats: int, key) -> dict:
     cfg, fam, algo = program.config, program.family, program.algo
     t = len(program.train_members)
     shape = update_batch_shape(cfg, t)
+    per_loop_step = updates_per_loop_step(cfg, t)
     k_agent, k_batch, k_run = jax.random.split(key, 3)
     agent = jax.jit(algo.init)(k_agent)
     batch = random_batch(k_batch, shape, fam.obs_size, fam.action_size, program.train_members)
 
-    flops = _flops(jax.jit(algo.update).lower(agent, batch, k_run).compile())
+    flops = _flops(jax.jit(algo.update).lower(agent, batch, k_run, jnp.int32(0)).compile())
 
     @functools.partial(jax.jit, donate_argnums=0)
     def run(carry, batch):
         agent, key = carry
         key, sub = jax.random.split(key)
-        agent, metrics = jax.lax.scan(lambda a, kk: algo.update(a, batch, kk), agent,
-                                      jax.random.split(sub, n_updates))
+        # The program's loop steps: per_loop_step updates at each, so the periodic actor and
+        # target steps come as often as in training.
+        loop_steps = jnp.arange(n_updates, dtype=jnp.int32) // per_loop_step
+        agent, metrics = jax.lax.scan(lambda a, xs: algo.update(a, batch, *xs), agent,
+                                      (jax.random.split(sub, n_updates), loop_steps))
         return agent, key
 
     _, samples = _time_calls(lambda c: run(c, batch), (agent, k_run), repeats)
@@ -463,6 +470,17 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     else:
         peer_rec = {"skipped": "--no_peer"}
 
+    # Brax's SAC steps its actor, temperature and target on every update; the paper's schedule
+    # (ours by default) every second loop step. The same program at Brax's schedule makes the
+    # work equal in the FLOPs too, so the peer ratio is reported both ways.
+    peer_schedule = None
+    if cfg.algo == "sac" and (cfg.sac.actor_update_period, cfg.sac.target_update_period) != (1, 1):
+        say("  program at the peer's schedule (actor and target every update) ...")
+        p = Program(config_lib.replace(cfg, **{"sac.actor_update_period": 1, "sac.target_update_period": 1}), fam)
+        peer_schedule = program_rates(p, repeats, k_prog, with_eval_compile=False)
+        del p
+        phase("program_peer_schedule")
+
     seeds = []
     for n in seed_counts:
         if n == 1:
@@ -485,8 +503,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     mm_ratio = achieved / mm["gflops"] if achieved else None
     peer_rate = peer_rec.get("env_steps_per_s") if peer_rec else None
     peer_ratio = prog["env_steps_per_s"] / peer_rate if peer_rate else None
+    schedule_ratio = peer_schedule["env_steps_per_s"] / peer_rate if peer_rate and peer_schedule else None
     record["rows"] = {"simulation_ceiling": sim, "update_ceiling": upd, "matmul_ceiling": mm,
-                      "program": prog, "peer": peer_rec, "seeds": seeds,
+                      "program": prog, "peer": peer_rec, "program_peer_schedule": peer_schedule, "seeds": seeds,
                       "efficiency": {"value": efficiency, "predicted_s": predicted, "measured_s": prog_s},
                       "update_gflops": {"achieved": achieved, "over_matmul_ceiling": mm_ratio},
                       "compile": {"chunk_s": prog["compile_chunk_s"], "evaluation_s": prog["compile_eval_s"]}}
@@ -510,6 +529,13 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
              f"Brax {record['machine']['brax']} SAC, {peer_rec['settings']['num_envs']} envs, batch "
              f"{peer_rec['settings']['batch_size']}, {peer_rec['settings']['grad_updates_per_step']} update(s) "
              f"per step; program/peer = {peer_ratio:.2f}"),
+    ]
+    if peer_schedule is not None:
+        table.append(_row(
+            "program, peer schedule", peer_schedule["env_steps_per_s"], "env-steps/s",
+            "train_chunk with actor, temperature and target stepped every update as Brax's SAC does"
+            + (f"; program/peer = {schedule_ratio:.2f}" if schedule_ratio else "")))
+    table += [
         _row("compile", prog["compile_chunk_s"], "s",
              f"training chunk; evaluation {prog['compile_eval_s']:.1f} s"),
     ]
@@ -525,7 +551,12 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     record["targets"] = [
         _target("efficiency >= 0.85", efficiency >= TARGETS["efficiency"], f"{efficiency:.2f}"),
         _target("program >= 1.2 x peer", None if peer_ratio is None else peer_ratio >= TARGETS["peer_ratio"],
-                "peer skipped" if peer_ratio is None else f"{peer_ratio:.2f} x"),
+                "peer skipped" if peer_ratio is None else f"{peer_ratio:.2f} x"
+                + (", paper schedule (actor and target every 2nd loop step)" if peer_schedule else "")),
+        *([_target("program >= 1.2 x peer at the peer's schedule",
+                   None if schedule_ratio is None else schedule_ratio >= TARGETS["peer_ratio"],
+                   "peer skipped" if schedule_ratio is None else f"{schedule_ratio:.2f} x")]
+          if peer_schedule else []),
         _target("chunk compile <= 60 s", prog["compile_chunk_s"] <= TARGETS["compile_chunk_s"],
                 f"{prog['compile_chunk_s']:.1f} s"),
         _target("per-seed cost falls with seeds", falls,

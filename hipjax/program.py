@@ -3,8 +3,9 @@ act -> step all training members -> store -> update, seeds vmapped; and an evalu
 runs the deterministic policy on all eight members.
 
 The loop-step counter lives outside the seed axis: every seed is at the same step, so the
-warm-up switch is a real `lax.cond` even with seeds vmapped (a batched predicate would make
-XLA compute both branches).
+warm-up switch and the agents' periodic actor and target steps (driven by the same counter) are
+real `lax.cond`s even with seeds vmapped (a batched predicate would make XLA compute both
+branches).
 """
 
 from __future__ import annotations
@@ -89,18 +90,19 @@ class Program:
         return TrainState(step=jnp.zeros((), jnp.int32), seeds=jax.vmap(self._init_seed)(keys))
 
     # -- one loop step of one seed ------------------------------------------------------------
-    def _updates(self, agent, replay, key):
+    def _updates(self, agent, replay, key, step):
         cfg = self.config
 
         def one_update(agent, key):
             k_sample, k_update = jax.random.split(key)
             batch = replay_lib.sample(replay, k_sample, cfg.batch_size)
             if cfg.update == "joint":
-                return self.algo.update(agent, batch, k_update)
-            # Algorithm 1: one update per training member, each on that member's data.
+                return self.algo.update(agent, batch, k_update, step)
+            # Algorithm 1: one update per training member, each on that member's data, all at
+            # this loop step (the original passes the loop step to every task's update).
             keys = jax.random.split(k_update, batch.reward.shape[0])
             per_task = lambda agent, xs: self.algo.update(
-                agent, jax.tree.map(lambda x: x[None], xs[0]), xs[1])
+                agent, jax.tree.map(lambda x: x[None], xs[0]), xs[1], step)
             agent, metrics = jax.lax.scan(per_task, agent, (batch, keys))
             return agent, jax.tree.map(jnp.mean, metrics)
 
@@ -120,7 +122,7 @@ class Program:
             terminated=env.terminated.astype(jnp.float32), truncated=env.truncated.astype(jnp.float32),
             member=env.member))
 
-        update = lambda agent, key: self._updates(agent, replay, key)
+        update = lambda agent, key: self._updates(agent, replay, key, step)
         metrics_shape = jax.eval_shape(update, s.agent, k_update)[1]
         skip = lambda agent, key: (agent, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), metrics_shape))
         updating = step >= cfg.warmup_steps
@@ -131,7 +133,9 @@ class Program:
         s = SeedState(env=env, agent=agent, replay=replay, key=key,
                       episode_return=jnp.where(done, 0.0, episode_return),
                       last_return=jnp.where(done, episode_return, s.last_return))
-        metrics = dict(metrics, updated=updating.astype(jnp.float32), reward=jnp.mean(env.reward))
+        actor_step = updating & (step % cfg.sac.actor_update_period == 0)
+        metrics = dict(metrics, updated=updating.astype(jnp.float32), actor_updated=actor_step.astype(jnp.float32),
+                       reward=jnp.mean(env.reward))
         return s, metrics
 
     def _train_chunk(self, state: TrainState):
@@ -142,14 +146,20 @@ class Program:
 
         (step, seeds), metrics = jax.lax.scan(body, (state.step, state.seeds), None,
                                               length=self.config.chunk_steps)
-        updated = metrics.pop("updated")                       # [K, S]
-        count = jnp.maximum(updated.sum(0), 1.0)
-        summary = {k: (v * updated).sum(0) / count if k != "reward" else v.mean(0)
-                   for k, v in metrics.items()}                # each [S]
-        summary["updates"] = updated.sum(0)
+        masks = {"updated": metrics.pop("updated"), "actor": metrics.pop("actor_updated")}   # [K, S]
+        summary, finite = {"reward": metrics.pop("reward").mean(0)}, {}
+        for k, v in metrics.items():
+            # actor_* metrics exist on actor steps only; a chunk without one reports NaN for them.
+            mask = masks["actor" if k.startswith("actor_") else "updated"]
+            count = mask.sum(0)
+            summary[k] = jnp.where(count > 0, (v * mask).sum(0) / jnp.maximum(count, 1.0), jnp.nan)
+            finite[k] = jnp.isfinite(summary[k]) | (count == 0)
+        finite["reward"] = jnp.isfinite(summary["reward"])
+        finite["agent parameters"] = jax.vmap(_tree_all_finite)(seeds.agent)
+        summary["finite_by_part"] = finite                     # each [S]
+        summary["finite"] = jnp.all(jnp.stack(list(finite.values())), 0)
+        summary["updates"] = masks["updated"].sum(0)
         summary["last_return"] = seeds.last_return             # [S, T]
-        summary["finite"] = jax.vmap(_tree_all_finite)(seeds.agent) & jnp.all(
-            jnp.stack([jnp.isfinite(v) for k, v in summary.items() if k not in ("last_return",)]), 0)
         return TrainState(step=step, seeds=seeds), summary
 
     # -- evaluation ---------------------------------------------------------------------------

@@ -136,16 +136,15 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
             train_time += time.perf_counter() - t0
             step = int(jax.device_get(state.step))
             if not np.all(summary["finite"]):
-                bad = [k for k, v in summary.items() if np.asarray(v).dtype.kind == "f"
-                       and not np.all(np.isfinite(np.nan_to_num(v, nan=0.0) if k == "last_return" else v))]
+                bad = [k for k, ok in summary["finite_by_part"].items() if not np.all(ok)]
                 raise TrainingDiverged(
                     f"training diverged before loop step {step}: non-finite values in "
-                    f"{', '.join(bad) or 'the agent parameters'} (seeds {np.flatnonzero(~summary['finite']).tolist()}). "
+                    f"{', '.join(bad)} (seeds {np.flatnonzero(~summary['finite']).tolist()}). "
                     f"The last good checkpoint in {run_dir}/checkpoints is kept; lower the learning rates "
                     "or check the rewards, then resume or restart.")
             record = {"step": step, "env_steps": step * transitions_per_step,
                       "env_steps_per_s": config.chunk_steps * transitions_per_step / max(time.perf_counter() - t0, 1e-9),
-                      **{k: np.mean(v) for k, v in summary.items() if k not in ("finite", "last_return")},
+                      **{k: np.mean(v) for k, v in summary.items() if k not in ("finite", "finite_by_part", "last_return")},
                       "last_return": np.nanmean(summary["last_return"], axis=0) if np.isfinite(summary["last_return"]).any() else None}
             if step % config.eval_every == 0 or step == config.steps:
                 t0 = time.perf_counter()

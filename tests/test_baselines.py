@@ -227,13 +227,14 @@ def _act_both(algo):
 @pytest.mark.parametrize("algo", ["pcgrad", "gradnorm", "distral"])
 def test_update_runs_jitted_with_finite_metrics(agents, batch, algo):
     algo_, agent, update = agents[algo]
-    new, metrics = update(agent, batch, jax.random.PRNGKey(2))      # step 0: actor learns
-    new2, metrics2 = update(new, batch, jax.random.PRNGKey(3))      # step 1: actor evaluated only
+    new, metrics = update(agent, batch, jax.random.PRNGKey(2), 0)      # step 0: actor learns
+    new2, metrics2 = update(new, batch, jax.random.PRNGKey(3), 1)      # step 1: actor skipped
     for m in (metrics, metrics2):
-        assert set(m) >= {"critic_loss", "q_mean", "alpha", "actor_loss", "alpha_loss", "entropy"}
+        assert set(m) >= {"critic_loss", "q_mean", "alpha", "actor_loss", "actor_alpha_loss", "actor_entropy"}
         for name, v in m.items():
             assert v.shape == () and v.dtype == jnp.float32 and np.isfinite(float(v)), (name, v)
     assert set(metrics) == set(metrics2)
+    assert all(float(v) == 0.0 for k, v in metrics2.items() if k.startswith("actor_"))
     assert _finite(new2)
     get = (lambda s: s.tasks) if algo == "distral" else (lambda s: s.sac)
     assert not _tree_equal(get(new).critic_params, get(agent).critic_params)
@@ -257,19 +258,18 @@ def test_distral_has_t_independent_copies(agents, batch):
                                 for i in range(T)]
     # A per-task [1, B] batch of member TRAIN[0] changes row 0 only.
     update_one = jax.jit(algo.update)
-    new, metrics = update_one(agent, jax.tree.map(lambda x: x[:1], batch), jax.random.PRNGKey(2))
+    new, metrics = update_one(agent, jax.tree.map(lambda x: x[:1], batch), jax.random.PRNGKey(2), 0)
     assert rows_differ(new.tasks.critic_params, agent.tasks.critic_params) == [True, False, False, False]
     assert rows_differ(new.tasks.actor_params, agent.tasks.actor_params) == [True, False, False, False]
-    np.testing.assert_array_equal(new.tasks.step, [1, 0, 0, 0])
     assert _finite(metrics)
     # The row of member TRAIN[2] (row 2) alone.
-    new, _ = update_one(agent, jax.tree.map(lambda x: x[2:3], batch), jax.random.PRNGKey(2))
+    new, _ = update_one(agent, jax.tree.map(lambda x: x[2:3], batch), jax.random.PRNGKey(2), 0)
     assert rows_differ(new.tasks.critic_params, agent.tasks.critic_params) == [False, False, True, False]
 
     # Joint: row 0's new critic depends on row 0's data only (same key -> same per-row keys).
-    joint, _ = update(agent, batch, jax.random.PRNGKey(7))
+    joint, _ = update(agent, batch, jax.random.PRNGKey(7), 0)
     other = batch.replace(reward=batch.reward.at[1:].add(10.0), obs=batch.obs.at[1:].multiply(-1.0))
-    joint2, _ = update(agent, other, jax.random.PRNGKey(7))
+    joint2, _ = update(agent, other, jax.random.PRNGKey(7), 0)
     changed = rows_differ(joint.tasks.critic_params, joint2.tasks.critic_params)
     assert changed == [False, True, True, True]
 

@@ -16,8 +16,8 @@ from hipjax import bench, cli
 TINY = hipjax.Config(
     env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), batch_size=8, replay_capacity=64,
     warmup_steps=5, eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
-ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer", "compile",
-        "seeds 1", "seeds 2")
+ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer",
+        "program, peer schedule", "compile", "seeds 1", "seeds 2")
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +48,7 @@ def test_every_row_is_measured_and_printed(result):
     assert rows["compile"]["chunk_s"] > 0 and rows["compile"]["evaluation_s"] > 0
     assert [s["seeds"] for s in rows["seeds"]] == [1, 2]
     assert len(rows["program"]["seconds"]) == record["repeats"] == 2
+    assert rows["program_peer_schedule"]["updates_per_s"] > 0
     assert record["loop_steps"] == 20 and record["members"] == 4
 
 
@@ -55,8 +56,8 @@ def test_targets_are_reported_not_asserted(result):
     record, _, printed = result
     targets = {t["target"]: t["status"] for t in record["targets"]}
     assert set(targets) == {"efficiency >= 0.85", "program >= 1.2 x peer", "chunk compile <= 60 s",
-                            "per-seed cost falls with seeds"}
-    assert targets["program >= 1.2 x peer"] == "SKIP"
+                            "per-seed cost falls with seeds", "program >= 1.2 x peer at the peer's schedule"}
+    assert targets["program >= 1.2 x peer"] == targets["program >= 1.2 x peer at the peer's schedule"] == "SKIP"
     assert all(s in ("PASS", "MISS", "SKIP") for s in targets.values())
     assert "targets:" in printed
 

@@ -117,7 +117,8 @@ def compiled(parts, batch):
         z, a = jnp.zeros((1, p.h.latent_dim)), jnp.zeros((1, ACT))
         nll_dynamics = p.dynamics.init(k_dyn, z, a, jnp.zeros((1, p.theta_dim)))
         warm = agent.replace(model_opt_state=_warm(agent.model_opt_state, k_warm))
-        updated = {name: parts[name].update(warm, batch, k_upd) for name in ("alpha", "zero", "nobisim")}
+        # Loop step 0 trains the actor and moves the targets.
+        updated = {name: parts[name].update(warm, batch, k_upd, jnp.int32(0)) for name in ("alpha", "zero", "nobisim")}
         return agent, nll_dynamics, warm, updated
 
     agent, nll_dynamics, warm, updated = run(jax.random.PRNGKey(0))
@@ -247,7 +248,6 @@ def test_bisim_weight_changes_only_psi_in_the_full_update(compiled):
     warm = compiled["warm"]
     with_bisim, m_alpha = compiled["updated"]["alpha"]
     without, m_zero = compiled["updated"]["zero"]
-    assert int(warm.sac.step) % 2 == 0  # this update trains the actor and moves the targets
     a, b = _leaves_with_paths(with_bisim), _leaves_with_paths(without)
     before = dict((jax.tree_util.keystr(p), np.asarray(x)) for p, x in _leaves_with_paths(warm))
     assert [pa for pa, _ in a] == [pb for pb, _ in b]
@@ -337,8 +337,8 @@ def test_deepmdp_has_no_psi_and_its_model_learns(parts):
     @_jit
     def train(key):
         agent = p.init(key)
-        trained, metrics = jax.lax.scan(lambda a, k: p.update(a, batch, k), agent,
-                                        jax.random.split(jax.random.PRNGKey(12), 100))
+        trained, metrics = jax.lax.scan(lambda a, xs: p.update(a, batch, *xs), agent,
+                                        (jax.random.split(jax.random.PRNGKey(12), 100), jnp.arange(100)))
         mp = _model_params(trained)
         fresh = {**mp, "dynamics": agent.dynamics_params, "reward": agent.reward_params}
         evaluate = lambda mp: p.model_losses(mp, batch, jax.random.PRNGKey(0))[1]

@@ -33,16 +33,12 @@ def agent(init):
 
 @pytest.fixture(scope="module")
 def update():
-    return jax.jit(lambda agent, batch, key: sac.update(agent, CFG, batch, key))
+    return jax.jit(lambda agent, batch, key, step: sac.update(agent, CFG, batch, key, jnp.int32(step)))
 
 
 @pytest.fixture(scope="module")
 def batch():
     return random_batch(jax.random.PRNGKey(1), tuple(range(T)), B, OBS, ACT)
-
-
-def _at_step(agent, step):
-    return agent.replace(step=jnp.int32(step))
 
 
 # -- losses -------------------------------------------------------------------------------------
@@ -165,43 +161,56 @@ def test_loss_functions_read_the_right_parameters(init, agent, batch):
 
 
 def test_metrics_are_float32_scalars(agent, update, batch):
-    _, metrics = update(agent, batch, jax.random.PRNGKey(0))
-    assert set(metrics) == {"critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "entropy"}
+    _, metrics = update(agent, batch, jax.random.PRNGKey(0), 0)
+    assert set(metrics) == {"critic_loss", "actor_loss", "actor_alpha_loss", "alpha", "q_mean", "actor_entropy"}
     assert all(m.shape == () and m.dtype == jnp.float32 and bool(jnp.isfinite(m)) for m in metrics.values())
+    # Off actor steps the actor metrics are zeros of the same structure (not computed).
+    _, off = update(agent, batch, jax.random.PRNGKey(0), 1)
+    assert set(off) == set(metrics)
+    assert all(float(v) == 0.0 for k, v in off.items() if k.startswith("actor_"))
+
+
+def test_periodic_steps_stay_real_branches_under_a_seed_vmap(agent, batch):
+    # The loop step is shared by the seeds (unbatched), so vmapping over seeds must keep the
+    # actor and target conds as conds; a per-seed counter turns them into selects that run the
+    # actor step on every update.
+    agents = jax.tree.map(lambda x: jnp.stack([x, x]), agent)
+    jaxpr = jax.make_jaxpr(jax.vmap(lambda a, k, step: sac.update(a, CFG, batch, k, step), in_axes=(0, 0, None)))(
+        agents, jax.random.split(jax.random.PRNGKey(0), 2), jnp.int32(0))
+    assert str(jaxpr).count("cond[") == 2
 
 
 def test_target_moves_only_on_target_steps(agent, update, batch):
     key = jax.random.PRNGKey(4)
-    still, _ = update(_at_step(agent, 2), batch, key)
+    still, _ = update(agent, batch, key, 2)
     assert _tree_equal(still.target_critic_params, agent.target_critic_params)
     assert not _tree_equal(still.critic_params, agent.critic_params)
-    moved, _ = update(_at_step(agent, 3), batch, key)
+    moved, _ = update(agent, batch, key, 3)
     assert not _tree_equal(moved.target_critic_params, agent.target_critic_params)
     expected = losses.polyak(agent.target_critic_params, moved.critic_params, CFG.critic_tau)
     jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7),
                  moved.target_critic_params, expected)
-    assert int(moved.step) == 4
 
 
 def test_actor_and_alpha_move_only_on_actor_steps(agent, update, batch):
     key = jax.random.PRNGKey(5)
-    still, _ = update(_at_step(agent, 3), batch, key)
+    still, _ = update(agent, batch, key, 3)
     assert _tree_equal(still.actor_params, agent.actor_params)
     assert _tree_equal(still.log_alpha, agent.log_alpha)
-    moved, metrics = update(_at_step(agent, 2), batch, key)
+    moved, metrics = update(agent, batch, key, 2)
     assert not _tree_equal(moved.actor_params, agent.actor_params)
     # A first Adam step has size alpha_lr whatever the gradient's scale; α rises iff the entropy
     # is below the target -|A|.
     np.testing.assert_allclose(moved.log_alpha - agent.log_alpha,
-                               CFG.alpha_lr * np.sign(-ACT - metrics["entropy"]), rtol=1e-2)
+                               CFG.alpha_lr * np.sign(-ACT - metrics["actor_entropy"]), rtol=1e-2)
 
 
 def test_critic_converges_to_constant_terminal_reward(agent, update, batch):
     toy = batch.replace(reward=jnp.ones((T, B)), terminated=jnp.ones((T, B)))
     losses_seen = []
     current = agent
-    for key in jax.random.split(jax.random.PRNGKey(6), 500):
-        current, metrics = update(current, toy, key)
+    for i, key in enumerate(jax.random.split(jax.random.PRNGKey(6), 500)):
+        current, metrics = update(current, toy, key, i)
         losses_seen.append(float(metrics["critic_loss"]))
     q1, q2 = TwinCritic(CFG.hidden).apply(current.critic_params, toy.obs, toy.action)
     np.testing.assert_allclose(q1, 1.0, atol=0.05)
@@ -211,20 +220,21 @@ def test_critic_converges_to_constant_terminal_reward(agent, update, batch):
 
 def test_truncation_is_ignored_termination_is_not(agent, update, batch):
     key = jax.random.PRNGKey(7)
-    base, base_metrics = update(agent, batch, key)
-    truncated, truncated_metrics = update(agent, batch.replace(truncated=jnp.ones((T, B))), key)
+    base, base_metrics = update(agent, batch, key, 0)
+    truncated, truncated_metrics = update(agent, batch.replace(truncated=jnp.ones((T, B))), key, 0)
     assert _tree_equal(base_metrics, truncated_metrics)
     assert _tree_equal(base.critic_params, truncated.critic_params)
-    _, terminated_metrics = update(agent, batch.replace(terminated=jnp.ones((T, B))), key)
+    _, terminated_metrics = update(agent, batch.replace(terminated=jnp.ones((T, B))), key, 0)
     assert float(terminated_metrics["critic_loss"]) != float(base_metrics["critic_loss"])
 
 
-def test_vmapped_update_matches_per_seed(init, update, batch):
-    # One actor step and one target step in the same batched call: each cond becomes a select.
-    seeds = [_at_step(init(jax.random.PRNGKey(8 + i)), 2 + i) for i in range(2)]
+@pytest.mark.parametrize("step", [2, 3])
+def test_vmapped_update_matches_per_seed(init, update, batch, step):
+    # Seeds share the loop step: step 2 is an actor step, step 3 a target step.
+    seeds = [init(jax.random.PRNGKey(8 + i)) for i in range(2)]
     agents = jax.tree.map(lambda *x: jnp.stack(x), *seeds)
     keys = jax.random.split(jax.random.PRNGKey(9), 2)
-    batched, _ = jax.vmap(update, in_axes=(0, None, 0))(agents, batch, keys)
+    batched, _ = jax.vmap(update, in_axes=(0, None, 0, None))(agents, batch, keys, step)
     for i, seed in enumerate(seeds):
-        single, _ = update(seed, batch, keys[i])
+        single, _ = update(seed, batch, keys[i], step)
         jax.tree.map(lambda x, y: np.testing.assert_allclose(x[i], y, rtol=1e-5, atol=1e-6), batched, single)

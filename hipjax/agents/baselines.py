@@ -71,7 +71,8 @@ class Parts:
         return grad, weights, metrics
 
     # -- update ---------------------------------------------------------------------------------
-    def update(self, agent: CombinedSACState, batch: Transition, key: jax.Array) -> tuple[CombinedSACState, dict]:
+    def update(self, agent: CombinedSACState, batch: Transition, key: jax.Array,
+               step: jax.Array) -> tuple[CombinedSACState, dict]:
         chex.assert_rank(batch.reward, 2)
         chex.assert_tree_shape_prefix(batch, batch.reward.shape)
         t = batch.reward.shape[0]
@@ -93,36 +94,31 @@ class Parts:
         s = s.replace(critic_params=optax.apply_updates(s.critic_params, updates), critic_opt_state=critic_opt_state)
 
         s, actor_weights, actor_metrics = self._actor_and_alpha_step(s, agent.actor_weights, batch.obs,
-                                                                     k_actor, k_comb_actor)
-        s = sac.target_step(s, cfg).replace(step=s.step + 1)
+                                                                     k_actor, k_comb_actor, step)
+        s = sac.target_step(s, cfg, step)
         metrics = {"critic_loss": jnp.mean(critic_losses), "q_mean": jnp.mean(q_means),
                    "alpha": jnp.exp(s.log_alpha), **actor_metrics,
                    **{f"critic_{k}": v for k, v in critic_metrics.items()}}
         agent = CombinedSACState(sac=s, critic_weights=critic_weights, actor_weights=actor_weights)
         return agent, jax.tree.map(lambda x: x.astype(jnp.float32), metrics)
 
-    def _actor_and_alpha_step(self, s: sac.SACState, weights, obs: jax.Array, key: jax.Array, comb_key: jax.Array):
-        """As `sac.actor_and_alpha_step` (periodic; evaluated only on other steps, so the metrics
-        mean the same every step) with the actor gradient combined across tasks."""
+    def _actor_and_alpha_step(self, s: sac.SACState, weights, obs: jax.Array, key: jax.Array,
+                              comb_key: jax.Array, step: jax.Array):
+        """As `sac.actor_and_alpha_step`, with the actor gradient combined across tasks."""
         cfg = self.cfg
         t = obs.shape[0]
         target_entropy = -float(s.action_size)
         keys = jax.random.split(key, t)
 
-        def compute(s):
+        def learn(s):
+            actor_opt, _, alpha_opt = sac._optimizers(cfg)
             (losses, log_prob), grads = jax.vmap(
                 jax.value_and_grad(sac.actor_loss_fn, has_aux=True), in_axes=(None, None, None, 0, 0))(
                 s.actor_params, s, cfg, obs, keys)
             grad, new_weights, comb_metrics = self.combine(grads, losses, weights, comb_key)
             log_prob = log_prob.reshape(-1)
-            metrics = {"actor_loss": jnp.mean(losses),
-                       "alpha_loss": sac.alpha_loss_fn(s.log_alpha, log_prob, target_entropy),
-                       "entropy": -jnp.mean(log_prob), **{f"actor_{k}": v for k, v in comb_metrics.items()}}
-            return grad, new_weights, log_prob, metrics
-
-        def learn(s):
-            actor_opt, _, alpha_opt = sac._optimizers(cfg)
-            grad, new_weights, log_prob, metrics = compute(s)
+            metrics = {**sac.actor_metrics(jnp.mean(losses), s.log_alpha, log_prob, target_entropy),
+                       **{f"actor_{k}": v for k, v in comb_metrics.items()}}
             updates, actor_opt_state = actor_opt.update(grad, s.actor_opt_state, s.actor_params)
             alpha_grad = jax.grad(sac.alpha_loss_fn)(s.log_alpha, log_prob, target_entropy)
             alpha_update, alpha_opt_state = alpha_opt.update(alpha_grad, s.alpha_opt_state, s.log_alpha)
@@ -130,11 +126,8 @@ class Parts:
                           log_alpha=optax.apply_updates(s.log_alpha, alpha_update), alpha_opt_state=alpha_opt_state)
             return s, new_weights, metrics
 
-        def evaluate(s):
-            _, _, _, metrics = compute(s)
-            return s, weights, metrics
-
-        return jax.lax.cond(s.step % cfg.actor_update_period == 0, learn, evaluate, s)
+        skip = lambda s: (s, weights, sac.skip_actor_metrics(learn, s))
+        return jax.lax.cond(sac.periodic(step, cfg.actor_update_period), learn, skip, s)
 
 
 def algorithm(config: Config, obs_size: int, action_size: int, train_members) -> Algorithm:

@@ -13,7 +13,7 @@ central policy π0 (same actor network, no member input).
                           bijection, so this is the KL of the squashed policies too);
                           `distral_kl="task_to_central"` uses KL(π_i ‖ π0), the Distral paper's
                           max-likelihood of task actions. One Adam step on the mean over the tasks
-                          whose actor stepped, whenever any did (mtrl steps π0 in each task's actor step).
+                          in the batch on every actor step (mtrl steps π0 in each task's actor step).
 
 α_d per family: config.DISTRAL_ALPHA (finger 0.05, cheetah 0.01, walker-run v0 0.05, v1 0.01;
 else 0.01) unless `baselines.distral_alpha` is set.
@@ -162,9 +162,9 @@ class Parts:
             kl = gaussian_kl(mean_i, log_std_i, mean0, log_std0)
         return self.alpha_distral * jnp.mean(kl)
 
-    def task_update(self, s: sac.SACState, central_params, row: Transition, key: jax.Array):
+    def task_update(self, s: sac.SACState, central_params, row: Transition, key: jax.Array, step: jax.Array):
         """One SAC step of one task (unbatched SACState, row leaves [B, ...]); also returns π0's
-        distillation gradient on this task's states and whether the actor stepped."""
+        distillation gradient on this task's states."""
         cfg = self.cfg
         k_critic, k_actor = jax.random.split(key)
         actor_opt, critic_opt, alpha_opt = sac._optimizers(cfg)
@@ -175,11 +175,6 @@ class Parts:
 
         distill_loss, distill_grad = jax.value_and_grad(self.distill_loss_fn)(central_params, s.actor_params, row.obs)
         target_entropy = -float(self.action_size)
-        learning = s.step % cfg.actor_update_period == 0
-
-        def metrics(actor_loss, log_prob):
-            return {"actor_loss": actor_loss, "alpha_loss": sac.alpha_loss_fn(s.log_alpha, log_prob, target_entropy),
-                    "entropy": -jnp.mean(log_prob)}
 
         def learn(s):
             (actor_loss, log_prob), g = jax.value_and_grad(self.actor_loss_fn, has_aux=True)(
@@ -187,40 +182,40 @@ class Parts:
             upd, actor_opt_state = actor_opt.update(g, s.actor_opt_state, s.actor_params)
             alpha_grad = jax.grad(sac.alpha_loss_fn)(s.log_alpha, log_prob, target_entropy)
             alpha_upd, alpha_opt_state = alpha_opt.update(alpha_grad, s.alpha_opt_state, s.log_alpha)
+            metrics = sac.actor_metrics(actor_loss, s.log_alpha, log_prob, target_entropy)
             s = s.replace(actor_params=optax.apply_updates(s.actor_params, upd), actor_opt_state=actor_opt_state,
                           log_alpha=optax.apply_updates(s.log_alpha, alpha_upd), alpha_opt_state=alpha_opt_state)
-            return s, metrics(actor_loss, log_prob)
+            return s, metrics
 
-        def evaluate(s):
-            return s, metrics(*self.actor_loss_fn(s.actor_params, s, central_params, row.obs, k_actor))
-
-        s, actor_metrics = jax.lax.cond(learning, learn, evaluate, s)
-        s = sac.target_step(s, cfg).replace(step=s.step + 1)
+        s, actor_metrics = jax.lax.cond(sac.periodic(step, cfg.actor_update_period), learn,
+                                        lambda s: (s, sac.skip_actor_metrics(learn, s)), s)
+        s = sac.target_step(s, cfg, step)
         out = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(s.log_alpha),
                "distill_loss": distill_loss, **actor_metrics}
-        return s, out, distill_grad, learning
+        return s, out, distill_grad
 
     # -- update ---------------------------------------------------------------------------------
-    def update(self, agent: DistralState, batch: Transition, key: jax.Array) -> tuple[DistralState, dict]:
+    def update(self, agent: DistralState, batch: Transition, key: jax.Array,
+               step: jax.Array) -> tuple[DistralState, dict]:
         chex.assert_rank(batch.reward, 2)
         chex.assert_tree_shape_prefix(batch, batch.reward.shape)
         n = batch.reward.shape[0]
         rows = jnp.maximum(jnp.asarray(self.row_of_member)[batch.member[:, 0]], 0)   # [N]
         sub = jax.tree.map(lambda x: x[rows], agent.tasks)
-        sub, metrics, distill_grads, learned = jax.vmap(self.task_update, in_axes=(0, None, 0, 0))(
-            sub, agent.central_params, batch, jax.random.split(key, n))
+        sub, metrics, distill_grads = jax.vmap(self.task_update, in_axes=(0, None, 0, 0, None))(
+            sub, agent.central_params, batch, jax.random.split(key, n), step)
         tasks = jax.tree.map(lambda full, part: full.at[rows].set(part), agent.tasks, sub)
-
-        mask = learned.astype(jnp.float32)
-        grad = jax.tree.map(lambda g: jnp.tensordot(mask, g, axes=1) / jnp.maximum(jnp.sum(mask), 1.0), distill_grads)
+        grad = jax.tree.map(lambda g: jnp.mean(g, axis=0), distill_grads)
 
         def step_central(args):
             params, opt_state = args
             upd, opt_state = self.central_opt.update(grad, opt_state, params)
             return optax.apply_updates(params, upd), opt_state
 
-        central, central_opt_state = jax.lax.cond(jnp.any(learned), step_central, lambda a: a,
-                                                  (agent.central_params, agent.central_opt_state))
+        # π0 steps with the task actors (mtrl steps it in each task's actor step).
+        central, central_opt_state = jax.lax.cond(
+            sac.periodic(step, self.cfg.actor_update_period), step_central, lambda a: a,
+            (agent.central_params, agent.central_opt_state))
         agent = DistralState(tasks=tasks, central_params=central, central_opt_state=central_opt_state)
         return agent, jax.tree.map(lambda x: jnp.mean(x).astype(jnp.float32), metrics)
 

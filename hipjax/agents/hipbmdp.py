@@ -167,7 +167,7 @@ class Parts:
         return losses.task_bisim_loss(flat(theta), flat(theta2), w2.reshape(-1))
 
     # -- the update ---------------------------------------------------------------------------
-    def update(self, agent: HiPBMDPState, batch: Transition, key) -> tuple[HiPBMDPState, dict]:
+    def update(self, agent: HiPBMDPState, batch: Transition, key, step) -> tuple[HiPBMDPState, dict]:
         chex.assert_rank(batch.reward, 2)
         k_critic, k_actor, k_model = jax.random.split(key, 3)
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
@@ -190,12 +190,12 @@ class Parts:
 
         # The actor reads the encoder's output but does not train it (the original's detach).
         features = jax.lax.stop_gradient(self.features(encoder_params, flat.obs, theta))
-        sac_state, actor_metrics = sac.actor_and_alpha_step(sac_state, self.sac_cfg, features, k_actor)
-        updating_targets = sac_state.step % self.sac_cfg.target_update_period == 0
-        target_encoder = jax.tree.map(
-            lambda t, o: jnp.where(updating_targets, self.h.encoder_tau * o + (1 - self.h.encoder_tau) * t, t),
-            agent.target_encoder_params, encoder_params)
-        sac_state = sac.target_step(sac_state, self.sac_cfg).replace(step=sac_state.step + 1)
+        sac_state, actor_metrics = sac.actor_and_alpha_step(sac_state, self.sac_cfg, features, k_actor, step)
+        target_encoder = jax.lax.cond(
+            sac.periodic(step, self.sac_cfg.target_update_period),
+            lambda: losses.polyak(agent.target_encoder_params, encoder_params, self.h.encoder_tau),
+            lambda: agent.target_encoder_params)
+        sac_state = sac.target_step(sac_state, self.sac_cfg, step)
 
         model_params = self._model_params(encoder_params, agent.psi_params, agent.dynamics_params,
                                           agent.reward_params)

@@ -8,6 +8,8 @@ encoder (HiP-BMDP: features = [φ(o), stop_gradient(θ)]) reuses them and differ
 
 from __future__ import annotations
 
+from typing import Any, Callable
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -29,7 +31,6 @@ class SACState:
     actor_opt_state: optax.OptState
     critic_opt_state: optax.OptState
     alpha_opt_state: optax.OptState
-    step: jax.Array                 # [] int32, updates done so far; drives the periodic updates
     # Static: the actor's output width and the target entropy -action_size depend on it.
     action_size: int = struct.field(pytree_node=False)
 
@@ -57,8 +58,7 @@ def init(key: jax.Array, obs_size: int, action_size: int, cfg: SACConfig) -> SAC
                     target_critic_params=critic_params, log_alpha=log_alpha,
                     actor_opt_state=actor_opt.init(actor_params),
                     critic_opt_state=critic_opt.init(critic_params),
-                    alpha_opt_state=alpha_opt.init(log_alpha),
-                    step=jnp.int32(0), action_size=action_size)
+                    alpha_opt_state=alpha_opt.init(log_alpha), action_size=action_size)
 
 
 def act(agent: SACState, cfg: SACConfig, obs: jax.Array, key: jax.Array, deterministic: bool) -> jax.Array:
@@ -104,15 +104,31 @@ def alpha_loss_fn(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: flo
     return jnp.mean(-log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
 
 
-def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array,
-                         key: jax.Array) -> tuple[SACState, dict]:
-    """One actor and temperature step when step % actor_update_period == 0; otherwise the same
-    losses, evaluated only, so the metrics mean the same thing on every step."""
-    target_entropy = -float(agent.action_size)
+def periodic(step: jax.Array, period: int) -> jax.Array:
+    """Whether loop step `step` is one of the periodic (actor, target) steps. `step` is the
+    program's loop step, shared by all seeds, so a `lax.cond` on this stays a real branch under
+    the seed vmap; a per-seed counter would be batched and make XLA run both branches."""
+    chex.assert_shape(step, ())
+    return step % period == 0
 
-    def metrics(actor_loss, log_prob):
-        return {"actor_loss": actor_loss, "alpha_loss": alpha_loss_fn(agent.log_alpha, log_prob, target_entropy),
-                "entropy": -jnp.mean(log_prob)}
+
+def skip_actor_metrics(metrics_fn: Callable[..., tuple[Any, dict]], *args):
+    """The metrics of `metrics_fn(*args)` (an actor step's) as zeros of the same structure, for
+    the branch where the actor does not step. The program averages `actor_*` metrics over actor
+    steps only (the original logs them only there), so nothing is computed just to be logged."""
+    shapes = jax.eval_shape(metrics_fn, *args)[-1]
+    return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+
+def actor_metrics(actor_loss: jax.Array, log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> dict:
+    return {"actor_loss": actor_loss, "actor_alpha_loss": alpha_loss_fn(log_alpha, log_prob, target_entropy),
+            "actor_entropy": -jnp.mean(log_prob)}
+
+
+def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array, key: jax.Array,
+                         step: jax.Array) -> tuple[SACState, dict]:
+    """One actor and temperature step when `step` is an actor step, else nothing."""
+    target_entropy = -float(agent.action_size)
 
     def learn(agent):
         actor_opt, _, alpha_opt = _optimizers(cfg)
@@ -125,25 +141,25 @@ def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array,
                             actor_opt_state=actor_opt_state,
                             log_alpha=optax.apply_updates(agent.log_alpha, alpha_update),
                             alpha_opt_state=alpha_opt_state)
-        return new, metrics(actor_loss, log_prob)
+        return new, actor_metrics(actor_loss, agent.log_alpha, log_prob, target_entropy)
 
-    def evaluate(agent):
-        return agent, metrics(*actor_loss_fn(agent.actor_params, agent, cfg, features, key))
-
-    return jax.lax.cond(agent.step % cfg.actor_update_period == 0, learn, evaluate, agent)
+    return jax.lax.cond(periodic(step, cfg.actor_update_period), learn,
+                        lambda agent: (agent, skip_actor_metrics(learn, agent)), agent)
 
 
-def target_step(agent: SACState, cfg: SACConfig) -> SACState:
-    """Polyak-average the target critic towards the critic when step % target_update_period == 0."""
-    target = jax.lax.cond(agent.step % cfg.target_update_period == 0,
+def target_step(agent: SACState, cfg: SACConfig, step: jax.Array) -> SACState:
+    """Polyak-average the target critic towards the critic on target steps."""
+    target = jax.lax.cond(periodic(step, cfg.target_update_period),
                           lambda: losses.polyak(agent.target_critic_params, agent.critic_params, cfg.critic_tau),
                           lambda: agent.target_critic_params)
     return agent.replace(target_critic_params=target)
 
 
-def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array) -> tuple[SACState, dict]:
-    """Critic step, then (periodically) actor + temperature and target steps, in the original's
-    order: the actor sees the critic just updated. Batch leaves are [T, B, ...]."""
+def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
+           step: jax.Array) -> tuple[SACState, dict]:
+    """Critic step, then (on periodic loop steps) actor + temperature and target steps, in the
+    original's order: the actor sees the critic just updated. Batch leaves are [T, B, ...];
+    `step` is the loop step (int32 scalar; the original's `step % actor_update_freq`)."""
     chex.assert_rank(batch.reward, 2)
     chex.assert_tree_shape_prefix(batch, batch.reward.shape)
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
@@ -157,7 +173,8 @@ def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array) -
     agent = agent.replace(critic_params=optax.apply_updates(agent.critic_params, updates),
                           critic_opt_state=critic_opt_state)
 
-    agent, actor_metrics = actor_and_alpha_step(agent, cfg, flat.obs, actor_key)
-    agent = target_step(agent, cfg).replace(step=agent.step + 1)
-    metrics = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(agent.log_alpha), **actor_metrics}
+    agent, actor_step_metrics = actor_and_alpha_step(agent, cfg, flat.obs, actor_key, step)
+    agent = target_step(agent, cfg, step)
+    metrics = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(agent.log_alpha),
+               **actor_step_metrics}
     return agent, jax.tree.map(lambda x: x.astype(jnp.float32), metrics)
