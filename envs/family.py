@@ -225,20 +225,21 @@ class Family:
                 return fidelity_lib.after_step(self.spec.task, self.fidelity, task, stepped, a)
 
         env, reward, failed = wrappers.repeat_action(physics_step, state.env, action, self.action_repeat)
-        key, sticky_key, reset_key = jax.random.split(state.key, 3)
+        key, sticky_key = jax.random.split(state.key)
         seen = wrappers.sticky_observation(sticky_key, env.obs, state.obs, self.sticky_p)
         terminated, truncated, t = wrappers.time_limit(failed, state.t, self.episode_length)
-        stepped = FamilyState(env=env, obs=seen, next_obs=seen, reward=reward, terminated=terminated,
-                              truncated=truncated, t=t, key=key, member=state.member)
-        if not self.auto_reset:
-            return stepped
+        return FamilyState(env=env, obs=seen, next_obs=seen, reward=reward, terminated=terminated,
+                           truncated=truncated, t=t, key=key, member=state.member)
+
+    def _reset_if_done_one(self, model, state: FamilyState):
+        key, reset_key = jax.random.split(state.key)
         fresh = self._reset_one(model, reset_key, state.member)
-        return wrappers.auto_reset(stepped, fresh, terminated | truncated)
+        return wrappers.auto_reset(state.replace(key=key), fresh, state.terminated | state.truncated)
 
     # -- the batch ----------------------------------------------------------------------------
-    def _vmapped(self, fn, nested: bool, model_axes):
-        inner = jax.vmap(fn, in_axes=(None, 0, 0)) if nested else fn
-        return jax.vmap(inner, in_axes=(model_axes, 0, 0))
+    def _vmapped(self, fn, nested: bool, model_axes, batched_args: int = 2):
+        inner = jax.vmap(fn, in_axes=(None,) + (0,) * batched_args) if nested else fn
+        return jax.vmap(inner, in_axes=(model_axes,) + (0,) * batched_args)
 
     def members_model(self, members) -> tuple[mjx.Model, Any]:
         """The batched model of a subset of members (e.g. the training members), with in_axes."""
@@ -254,8 +255,10 @@ class Family:
         member = jnp.broadcast_to(members.reshape(members.shape + (1,) * (len(shape) - 1)), shape)
         return self._vmapped(self._reset_one, envs_per_member is not None, self.model_axes)(model, keys, member)
 
-    def step_members(self, model, state: FamilyState, action: jax.Array) -> FamilyState:
-        """Steps a state made by `reset_members` with the same model; action [members, (E,) A]."""
+    def step_members(self, model, state: FamilyState, action: jax.Array, *,
+                     auto_reset: bool | None = None) -> FamilyState:
+        """Steps a state made by `reset_members` with the same model; action [members, (E,) A].
+        `auto_reset` (default: the family's) continues ended episodes from a fresh reset."""
         expected = tuple(state.t.shape) + (self.action_size,)
         if tuple(action.shape) != expected:
             raise ValueError(
@@ -263,7 +266,21 @@ class Family:
                 f"{'envs_per_member, ' if state.t.ndim > 1 else ''}action_size]), got {tuple(action.shape)}"
             )
         step = self._vmapped(self._step_one, state.t.ndim > 1, self.model_axes)
-        return step(model, state, action.astype(jnp.float32))
+        stepped = step(model, state, action.astype(jnp.float32))
+        if not (self.auto_reset if auto_reset is None else auto_reset):
+            return stepped
+        # A reset costs ~15% of a walker control step and is needed only on the steps where an
+        # episode ends, so it is one branch for the whole batch. Under an outer vmap (seeds) the
+        # cond would become a select that resets every step: there, step with auto_reset=False
+        # inside the vmap and call `reset_done` in a cond outside it, as the training program does.
+        return jax.lax.cond(jnp.any(stepped.terminated | stepped.truncated),
+                            lambda s: self.reset_done(model, s), lambda s: s, stepped)
+
+    def reset_done(self, model, state: FamilyState) -> FamilyState:
+        """Envs whose episode ended (terminated or truncated) continue from a fresh reset; the
+        transition's reward, flags and `next_obs` are kept so it can still be stored."""
+        reset = self._vmapped(self._reset_if_done_one, state.t.ndim > 1, self.model_axes, batched_args=1)
+        return reset(model, state)
 
     def _reset(self, key: jax.Array) -> FamilyState:
         return self.reset_members(self.model, key, np.arange(len(self.members)), self.envs_per_member)

@@ -116,7 +116,7 @@ class Program:
         policy_action = self.algo.act(s.agent, obs, s.env.member, k_act, False)
         random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
         action = jnp.where(step < cfg.warmup_steps, random_action, policy_action)
-        env = fam.step_members(self.train_model, s.env, action)
+        env = fam.step_members(self.train_model, s.env, action, auto_reset=False)   # reset: _train_chunk
         replay = replay_lib.add(s.replay, Transition(
             obs=obs, action=action, reward=env.reward, next_obs=env.next_obs,
             terminated=env.terminated.astype(jnp.float32), truncated=env.truncated.astype(jnp.float32),
@@ -139,10 +139,18 @@ class Program:
         return s, metrics
 
     def _train_chunk(self, state: TrainState):
+        fam = self.family
+
+        def reset_ended(env):
+            # Outside the seed vmap, so this stays a branch: resets run only on the loop steps
+            # where some episode ended.
+            return jax.lax.cond(jnp.any(env.terminated | env.truncated),
+                                jax.vmap(lambda e: fam.reset_done(self.train_model, e)), lambda e: e, env)
+
         def body(carry, _):
             step, seeds = carry
             seeds, metrics = jax.vmap(self._iteration, in_axes=(None, 0))(step, seeds)
-            return (step + 1, seeds), metrics
+            return (step + 1, seeds.replace(env=reset_ended(seeds.env))), metrics
 
         (step, seeds), metrics = jax.lax.scan(body, (state.step, state.seeds), None,
                                               length=self.config.chunk_steps)
@@ -171,7 +179,8 @@ class Program:
 
         def body(carry, k):
             state, total, alive = carry
-            state = fam.step_members(fam.model, state, act(state.obs, state.member, k))
+            # One episode per env: nothing to reset.
+            state = fam.step_members(fam.model, state, act(state.obs, state.member, k), auto_reset=False)
             total = total + jnp.where(alive, state.reward, 0.0)
             alive = alive & ~(state.terminated | state.truncated)
             return (state, total, alive), None

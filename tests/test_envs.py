@@ -516,3 +516,23 @@ def test_user_registered_family():
     finally:
         families._REGISTRY.pop(name, None)
     assert name not in envs.names()
+
+
+def test_reset_resets_only_the_envs_whose_episode_ended(cartpole, cartpole_reset):
+    # Members 4..7 are one step from the time limit, 0..3 are not. The reset is one branch for the
+    # whole batch (taken here because some episode ends) and must leave the others untouched.
+    state = cartpole_reset.replace(t=jnp.array([0, 1, 2, 3, 4, 4, 4, 4], jnp.int32))
+    action = jnp.full((8, 1), 0.5, jnp.float32)
+    plain = jax.jit(lambda s, a: cartpole.step_members(cartpole.model, s, a, auto_reset=False))(state, action)
+    auto = cartpole.step(state, action)
+    ended = np.arange(8) >= 4
+    np.testing.assert_array_equal(np.asarray(plain.truncated), ended)
+    np.testing.assert_array_equal(np.asarray(auto.t), np.where(ended, 0, [1, 2, 3, 4, 5, 5, 5, 5]))
+    np.testing.assert_array_equal(np.asarray(auto.next_obs), np.asarray(plain.next_obs))
+    np.testing.assert_array_equal(np.asarray(auto.reward), np.asarray(plain.reward))
+    np.testing.assert_array_equal(np.asarray(auto.obs)[~ended], np.asarray(plain.obs)[~ended])
+    np.testing.assert_array_equal(np.asarray(auto.env.data.qpos)[~ended], np.asarray(plain.env.data.qpos)[~ended])
+    gap = np.abs(np.asarray(auto.obs) - np.asarray(plain.obs)).max(-1)
+    assert np.all(gap[ended] > 1e-3)
+    # The fresh episodes start from a reset state of their own member's model.
+    np.testing.assert_array_equal(np.asarray(auto.obs), np.asarray(auto.env.obs))

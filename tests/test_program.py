@@ -71,6 +71,14 @@ def test_resume_reaches_the_same_state_as_an_uninterrupted_run(program, tmp_path
     for a, b in zip(_leaves(straight.state), _leaves(resumed.state)):
         np.testing.assert_array_equal(a, b)
     assert resumed.evaluations[-1]["returns"] == straight.evaluations[-1]["returns"]
+    # The reset (a branch outside the seed vmap) ran exactly at the episode end: loop step 24's
+    # transition is truncated and the next one starts from a fresh state, not from its next_obs.
+    env, data = straight.state.seeds.env, straight.state.seeds.replay.data
+    np.testing.assert_array_equal(np.asarray(env.t), 40 - 25)
+    assert np.all(np.asarray(data.truncated[:, :, 24]) == 1) and np.all(np.asarray(data.truncated).sum(-1) == 1)
+    np.testing.assert_array_equal(np.asarray(data.next_obs[:, :, 10]), np.asarray(data.obs[:, :, 11]))
+    assert np.all(np.abs(np.asarray(data.next_obs[:, :, 24]) - np.asarray(data.obs[:, :, 25])).max(-1) > 1e-3)
+    assert np.all(np.isfinite(np.asarray(straight.state.seeds.last_return)))
     # Metrics and evaluations were written for each chunk.
     assert len(hipjax.logging.read(str(tmp_path / "a"), "metrics")) == 2
     assert os.path.exists(tmp_path / "a" / "metrics.csv")
@@ -132,13 +140,16 @@ def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tm
     import threading
 
     run = str(tmp_path / "i")
-    long = dataclasses.replace(TINY, steps=4000, eval_every=4000, checkpoint_every=4000, out=run)
+    # Far more steps than 2 s can run (the tiny program does ~2000 loop steps/s), so the signal
+    # always lands mid-run.
+    total = 2_000_000
+    long = dataclasses.replace(TINY, steps=total, eval_every=total, checkpoint_every=total, out=run)
     hipjax.train(dataclasses.replace(long, steps=20), progress=False, program=program)  # compiled, saved at 20
     threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
     with pytest.raises(KeyboardInterrupt):
         hipjax.train(long, resume=True, progress=False, program=program)
     saved = checkpoint.manager(run).latest_step()
-    assert 20 < saved < 4000 and saved % TINY.chunk_steps == 0
+    assert 20 < saved < total and saved % TINY.chunk_steps == 0
     resumed = hipjax.train(dataclasses.replace(long, steps=saved + 20), resume=True, progress=False,
                            program=program)
     assert int(resumed.state.step) == saved + 20
