@@ -31,12 +31,19 @@ def _payload(state) -> dict:
     return {str(i): leaf for i, leaf in enumerate(jax.tree.leaves(state)) if leaf.size}
 
 
+def _layout(state) -> list:
+    """Shape and dtype of every leaf: a checkpoint restores by leaf position, so a state of
+    another layout (another hipjax version's agent, say) must be refused, not misread."""
+    return [[list(leaf.shape), str(leaf.dtype)] for leaf in jax.tree.leaves(state)]
+
+
 def save(mgr: ocp.CheckpointManager, state, config: Config) -> None:
     step = int(jax.device_get(state.step))
     if step in mgr.all_steps():
         return
     mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_payload(state)),
-                                           config=ocp.args.JsonSave(config.to_dict())))
+                                           config=ocp.args.JsonSave(config.to_dict()),
+                                           layout=ocp.args.JsonSave(_layout(state))))
     mgr.wait_until_finished()
 
 
@@ -64,6 +71,20 @@ def restore(mgr: ocp.CheckpointManager, abstract_state, config: Config):
         return None
     check_compatible(saved, config)
     step = mgr.latest_step()
+    try:
+        layout = mgr.restore(step, args=ocp.args.Composite(layout=ocp.args.JsonRestore()))["layout"]
+    except Exception:  # noqa: BLE001 - a checkpoint written before layouts were saved
+        layout = None
+    expected = _layout(abstract_state)
+    if layout != expected:
+        first = next((i for i, (a, b) in enumerate(zip(layout or [], expected)) if a != b), None)
+        raise CheckpointMismatch(
+            f"the checkpoint at step {step} holds a train state of another layout ("
+            + ("no layout saved: written by an older hipjax" if layout is None else
+               f"{len(layout)} leaves saved, {len(expected)} expected"
+               + (f"; leaf {first} is {layout[first]} there, {expected[first]} here" if first is not None else ""))
+            + "), although its config matches. It was kept as it is; resume it with the hipjax "
+              "version that wrote it, or start a new run with another --out.")
     target = jax.tree.map(ocp.utils.to_shape_dtype_struct, _payload(abstract_state))
     restored = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
     leaves, treedef = jax.tree.flatten(abstract_state)

@@ -99,7 +99,7 @@ class Program:
             if cfg.update == "joint":
                 return self.algo.update(agent, batch, k_update, step)
             # Algorithm 1: one update per training member, each on that member's data, all at
-            # this loop step (the original passes the loop step to every task's update).
+            # this loop step (the original's update(replay, L, step) reads the loop step).
             keys = jax.random.split(k_update, batch.reward.shape[0])
             per_task = lambda agent, xs: self.algo.update(
                 agent, jax.tree.map(lambda x: x[None], xs[0]), xs[1], step)

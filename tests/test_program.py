@@ -89,6 +89,20 @@ def test_warmup_acts_randomly_and_does_not_update(program, tmp_path):
     assert result.metrics[0]["updates"] == 10 and result.metrics[1]["updates"] == 20
 
 
+def test_checkpoint_of_another_state_layout_is_refused_and_kept(program, tmp_path):
+    # Same config, another layout of the state (as an older hipjax's agent would have).
+    run = str(tmp_path / "l")
+    state = program.init(jax.random.PRNGKey(0))
+    other = state.replace(seeds=state.seeds.replace(episode_return=jnp.zeros((2, 5))))
+    mgr = checkpoint.manager(run)
+    checkpoint.save(mgr, other, TINY)
+    with pytest.raises(checkpoint.CheckpointMismatch, match=r"another layout.*\[2, 5\].*\[2, 4\]"):
+        checkpoint.restore(mgr, state, TINY)
+    assert checkpoint.manager(run).latest_step() == 0
+    restored = checkpoint.restore(mgr, other, TINY)
+    np.testing.assert_array_equal(np.asarray(restored.seeds.episode_return), np.zeros((2, 5)))
+
+
 def test_checkpoint_of_another_config_is_refused_and_kept(program, tmp_path):
     run = str(tmp_path / "c")
     hipjax.train(dataclasses.replace(TINY, steps=20, out=run), progress=False, program=program)
