@@ -74,6 +74,6 @@ def task_bisim_loss(theta1: jax.Array, theta2: jax.Array, w2: jax.Array) -> jax.
 
 
 def gaussian_nll(mean: jax.Array, std: jax.Array, target: jax.Array) -> jax.Array:
-    """Mean over samples of the diagonal Gaussian negative log-likelihood (constant dropped)."""
+    """Per sample (last axis summed) diagonal Gaussian negative log-likelihood, constant dropped."""
     chex.assert_equal_shape([mean, std, target])
-    return jnp.mean(jnp.sum(0.5 * ((target - mean) / std) ** 2 + jnp.log(std), axis=-1))
+    return jnp.sum(0.5 * ((target - mean) / std) ** 2 + jnp.log(std), axis=-1)

@@ -418,11 +418,11 @@ def test_gaussian_nll_by_hand():
     rng = np.random.default_rng(3)
     mean, target = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
     std = rng.uniform(0.1, 2.0, size=(5, 3))
-    want = np.mean(np.sum(0.5 * ((target - mean) / std) ** 2 + np.log(std), axis=-1))
+    want = np.sum(0.5 * ((target - mean) / std) ** 2 + np.log(std), axis=-1)
     got = losses.gaussian_nll(*(jnp.asarray(x, jnp.float32) for x in (mean, std, target)))
-    np.testing.assert_allclose(float(got), want, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5)
     # It differs from the exact negative log-density only by the dropped 0.5·log 2π per dimension.
-    exact = -np.mean(np.sum(scipy.stats.norm.logpdf(target, mean, std), axis=-1))
+    exact = -np.sum(scipy.stats.norm.logpdf(target, mean, std), axis=-1)
     np.testing.assert_allclose(want + 3 * 0.5 * np.log(2 * np.pi), exact, rtol=1e-10)
 
 

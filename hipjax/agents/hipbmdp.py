@@ -123,7 +123,7 @@ class Parts:
         and the reward model's squared error; shared by training and few-shot θ fitting."""
         mean, std = self.dynamics.apply(dynamics_params, z, action, theta)
         if self.h.model_loss == "nll":
-            transition = jnp.sum(0.5 * ((z_next - mean) / std) ** 2 + jnp.log(std), axis=-1)
+            transition = losses.gaussian_nll(mean, std, z_next)
         else:
             transition = jnp.sum((mean - z_next) ** 2, axis=-1)
         reward_pred = self.reward.apply(reward_params, jnp.concatenate([mean, theta], -1))[..., 0]
