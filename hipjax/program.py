@@ -20,6 +20,7 @@ from flax import struct
 
 import envs
 from hipjax import algorithms, evaluate as evaluate_lib, replay as replay_lib
+from hipjax.agents import sac
 from hipjax.config import Config
 from hipjax.types import Transition
 
@@ -133,7 +134,7 @@ class Program:
         s = SeedState(env=env, agent=agent, replay=replay, key=key,
                       episode_return=jnp.where(done, 0.0, episode_return),
                       last_return=jnp.where(done, episode_return, s.last_return))
-        actor_step = updating & (step % cfg.sac.actor_update_period == 0)
+        actor_step = updating & sac.periodic(step, cfg.sac.actor_update_period)
         metrics = dict(metrics, updated=updating.astype(jnp.float32), actor_updated=actor_step.astype(jnp.float32),
                        reward=jnp.mean(env.reward))
         return s, metrics

@@ -22,7 +22,6 @@ from typing import Any
 import chex
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 
 from hipjax import optim
@@ -89,9 +88,7 @@ class Parts:
             jax.value_and_grad(task_critic_loss, has_aux=True), in_axes=(None, 0, 0))(
             s.critic_params, batch, jax.random.split(k_critic, t))
         grad, critic_weights, critic_metrics = self.combine(grads, critic_losses, agent.critic_weights, k_comb_critic)
-        _, critic_opt, _ = sac._optimizers(cfg)
-        updates, critic_opt_state = critic_opt.update(grad, s.critic_opt_state, s.critic_params)
-        s = s.replace(critic_params=optax.apply_updates(s.critic_params, updates), critic_opt_state=critic_opt_state)
+        s = sac.apply_critic_grads(s, cfg, grad)
 
         s, actor_weights, actor_metrics = self._actor_and_alpha_step(s, agent.actor_weights, batch.obs,
                                                                      k_actor, k_comb_actor, step)
@@ -106,28 +103,21 @@ class Parts:
                               comb_key: jax.Array, step: jax.Array):
         """As `sac.actor_and_alpha_step`, with the actor gradient combined across tasks."""
         cfg = self.cfg
-        t = obs.shape[0]
-        target_entropy = -float(s.action_size)
-        keys = jax.random.split(key, t)
+        keys = jax.random.split(key, obs.shape[0])
 
-        def learn(s):
-            actor_opt, _, alpha_opt = sac._optimizers(cfg)
+        def learn(operand):
+            s, weights = operand
             (losses, log_prob), grads = jax.vmap(
                 jax.value_and_grad(sac.actor_loss_fn, has_aux=True), in_axes=(None, None, None, 0, 0))(
                 s.actor_params, s, cfg, obs, keys)
             grad, new_weights, comb_metrics = self.combine(grads, losses, weights, comb_key)
             log_prob = log_prob.reshape(-1)
-            metrics = {**sac.actor_metrics(jnp.mean(losses), s.log_alpha, log_prob, target_entropy),
+            metrics = {**sac.actor_metrics(jnp.mean(losses), s.log_alpha, log_prob, -float(s.action_size)),
                        **{f"actor_{k}": v for k, v in comb_metrics.items()}}
-            updates, actor_opt_state = actor_opt.update(grad, s.actor_opt_state, s.actor_params)
-            alpha_grad = jax.grad(sac.alpha_loss_fn)(s.log_alpha, log_prob, target_entropy)
-            alpha_update, alpha_opt_state = alpha_opt.update(alpha_grad, s.alpha_opt_state, s.log_alpha)
-            s = s.replace(actor_params=optax.apply_updates(s.actor_params, updates), actor_opt_state=actor_opt_state,
-                          log_alpha=optax.apply_updates(s.log_alpha, alpha_update), alpha_opt_state=alpha_opt_state)
-            return s, new_weights, metrics
+            return (sac.apply_actor_and_alpha_grads(s, cfg, grad, log_prob), new_weights), metrics
 
-        skip = lambda s: (s, weights, sac.skip_actor_metrics(learn, s))
-        return jax.lax.cond(sac.periodic(step, cfg.actor_update_period), learn, skip, s)
+        (s, weights), metrics = sac.on_actor_steps(step, cfg, learn, (s, weights))
+        return s, weights, metrics
 
 
 def algorithm(config: Config, obs_size: int, action_size: int, train_members) -> Algorithm:

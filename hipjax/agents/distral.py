@@ -167,28 +167,19 @@ class Parts:
         distillation gradient on this task's states."""
         cfg = self.cfg
         k_critic, k_actor = jax.random.split(key)
-        actor_opt, critic_opt, alpha_opt = sac._optimizers(cfg)
         (critic_loss, q_mean), grads = jax.value_and_grad(self.critic_loss_fn, has_aux=True)(
             s.critic_params, s, central_params, row, k_critic)
-        updates, critic_opt_state = critic_opt.update(grads, s.critic_opt_state, s.critic_params)
-        s = s.replace(critic_params=optax.apply_updates(s.critic_params, updates), critic_opt_state=critic_opt_state)
+        s = sac.apply_critic_grads(s, cfg, grads)
 
         distill_loss, distill_grad = jax.value_and_grad(self.distill_loss_fn)(central_params, s.actor_params, row.obs)
-        target_entropy = -float(self.action_size)
 
         def learn(s):
             (actor_loss, log_prob), g = jax.value_and_grad(self.actor_loss_fn, has_aux=True)(
                 s.actor_params, s, central_params, row.obs, k_actor)
-            upd, actor_opt_state = actor_opt.update(g, s.actor_opt_state, s.actor_params)
-            alpha_grad = jax.grad(sac.alpha_loss_fn)(s.log_alpha, log_prob, target_entropy)
-            alpha_upd, alpha_opt_state = alpha_opt.update(alpha_grad, s.alpha_opt_state, s.log_alpha)
-            metrics = sac.actor_metrics(actor_loss, s.log_alpha, log_prob, target_entropy)
-            s = s.replace(actor_params=optax.apply_updates(s.actor_params, upd), actor_opt_state=actor_opt_state,
-                          log_alpha=optax.apply_updates(s.log_alpha, alpha_upd), alpha_opt_state=alpha_opt_state)
-            return s, metrics
+            return (sac.apply_actor_and_alpha_grads(s, cfg, g, log_prob),
+                    sac.actor_metrics(actor_loss, s.log_alpha, log_prob, -float(self.action_size)))
 
-        s, actor_metrics = jax.lax.cond(sac.periodic(step, cfg.actor_update_period), learn,
-                                        lambda s: (s, sac.skip_actor_metrics(learn, s)), s)
+        s, actor_metrics = sac.on_actor_steps(step, cfg, learn, s)
         s = sac.target_step(s, cfg, step)
         out = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(s.log_alpha),
                "distill_loss": distill_loss, **actor_metrics}

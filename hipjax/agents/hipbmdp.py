@@ -181,12 +181,9 @@ class Parts:
 
         (critic_loss_value, q_mean), (g_critic, g_encoder) = jax.value_and_grad(
             critic_loss, argnums=(0, 1), has_aux=True)(agent.sac.critic_params, agent.encoder_params)
-        _, critic_opt, _ = sac._optimizers(self.sac_cfg)
-        upd, critic_opt_state = critic_opt.update(g_critic, agent.sac.critic_opt_state)
         upd_enc, encoder_opt_state = self.encoder_opt.update(g_encoder, agent.encoder_opt_state)
         encoder_params = optax.apply_updates(agent.encoder_params, upd_enc)
-        sac_state = agent.sac.replace(critic_params=optax.apply_updates(agent.sac.critic_params, upd),
-                                      critic_opt_state=critic_opt_state)
+        sac_state = sac.apply_critic_grads(agent.sac, self.sac_cfg, g_critic)
 
         # The actor reads the encoder's output but does not train it (the original's detach).
         features = jax.lax.stop_gradient(self.features(encoder_params, flat.obs, theta))

@@ -112,12 +112,15 @@ def periodic(step: jax.Array, period: int) -> jax.Array:
     return step % period == 0
 
 
-def skip_actor_metrics(metrics_fn: Callable[..., tuple[Any, dict]], *args):
-    """The metrics of `metrics_fn(*args)` (an actor step's) as zeros of the same structure, for
-    the branch where the actor does not step. The program averages `actor_*` metrics over actor
-    steps only (the original logs them only there), so nothing is computed just to be logged."""
-    shapes = jax.eval_shape(metrics_fn, *args)[-1]
-    return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+def on_actor_steps(step: jax.Array, cfg: SACConfig, learn: Callable[[Any], tuple[Any, dict]], operand):
+    """`learn(operand) -> (operand, metrics)` on actor steps; on the others the operand unchanged
+    and the metrics as zeros of the same structure. The program averages `actor_*` metrics over
+    actor steps only (the original logs them only there), so nothing is computed just to be logged."""
+    def skip(operand):
+        shapes = jax.eval_shape(learn, operand)[1]
+        return operand, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+    return jax.lax.cond(periodic(step, cfg.actor_update_period), learn, skip, operand)
 
 
 def actor_metrics(actor_loss: jax.Array, log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> dict:
@@ -125,26 +128,32 @@ def actor_metrics(actor_loss: jax.Array, log_alpha: jax.Array, log_prob: jax.Arr
             "actor_entropy": -jnp.mean(log_prob)}
 
 
+def apply_critic_grads(agent: SACState, cfg: SACConfig, grads) -> SACState:
+    _, critic_opt, _ = _optimizers(cfg)
+    updates, opt_state = critic_opt.update(grads, agent.critic_opt_state, agent.critic_params)
+    return agent.replace(critic_params=optax.apply_updates(agent.critic_params, updates), critic_opt_state=opt_state)
+
+
+def apply_actor_and_alpha_grads(agent: SACState, cfg: SACConfig, actor_grads, log_prob: jax.Array) -> SACState:
+    """One Adam step of the actor on `actor_grads` and of the temperature on its loss at `log_prob`."""
+    actor_opt, _, alpha_opt = _optimizers(cfg)
+    updates, actor_opt_state = actor_opt.update(actor_grads, agent.actor_opt_state, agent.actor_params)
+    alpha_grad = jax.grad(alpha_loss_fn)(agent.log_alpha, log_prob, -float(agent.action_size))
+    alpha_update, alpha_opt_state = alpha_opt.update(alpha_grad, agent.alpha_opt_state, agent.log_alpha)
+    return agent.replace(actor_params=optax.apply_updates(agent.actor_params, updates), actor_opt_state=actor_opt_state,
+                         log_alpha=optax.apply_updates(agent.log_alpha, alpha_update), alpha_opt_state=alpha_opt_state)
+
+
 def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array, key: jax.Array,
                          step: jax.Array) -> tuple[SACState, dict]:
     """One actor and temperature step when `step` is an actor step, else nothing."""
-    target_entropy = -float(agent.action_size)
-
     def learn(agent):
-        actor_opt, _, alpha_opt = _optimizers(cfg)
         (actor_loss, log_prob), grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(
             agent.actor_params, agent, cfg, features, key)
-        updates, actor_opt_state = actor_opt.update(grads, agent.actor_opt_state, agent.actor_params)
-        alpha_grad = jax.grad(alpha_loss_fn)(agent.log_alpha, log_prob, target_entropy)
-        alpha_update, alpha_opt_state = alpha_opt.update(alpha_grad, agent.alpha_opt_state, agent.log_alpha)
-        new = agent.replace(actor_params=optax.apply_updates(agent.actor_params, updates),
-                            actor_opt_state=actor_opt_state,
-                            log_alpha=optax.apply_updates(agent.log_alpha, alpha_update),
-                            alpha_opt_state=alpha_opt_state)
-        return new, actor_metrics(actor_loss, agent.log_alpha, log_prob, target_entropy)
+        return (apply_actor_and_alpha_grads(agent, cfg, grads, log_prob),
+                actor_metrics(actor_loss, agent.log_alpha, log_prob, -float(agent.action_size)))
 
-    return jax.lax.cond(periodic(step, cfg.actor_update_period), learn,
-                        lambda agent: (agent, skip_actor_metrics(learn, agent)), agent)
+    return on_actor_steps(step, cfg, learn, agent)
 
 
 def target_step(agent: SACState, cfg: SACConfig, step: jax.Array) -> SACState:
@@ -165,13 +174,10 @@ def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
     critic_key, actor_key = jax.random.split(key)
 
-    _, critic_opt, _ = _optimizers(cfg)
     (critic_loss, q_mean), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
         agent.critic_params, agent, cfg, flat.obs, flat.action, flat.reward, flat.terminated,
         flat.next_obs, critic_key)
-    updates, critic_opt_state = critic_opt.update(grads, agent.critic_opt_state, agent.critic_params)
-    agent = agent.replace(critic_params=optax.apply_updates(agent.critic_params, updates),
-                          critic_opt_state=critic_opt_state)
+    agent = apply_critic_grads(agent, cfg, grads)
 
     agent, actor_step_metrics = actor_and_alpha_step(agent, cfg, flat.obs, actor_key, step)
     agent = target_step(agent, cfg, step)
