@@ -269,12 +269,17 @@ class Family:
         stepped = step(model, state, action.astype(jnp.float32))
         if not (self.auto_reset if auto_reset is None else auto_reset):
             return stepped
-        # A reset costs ~15% of a walker control step and is needed only on the steps where an
-        # episode ends, so it is one branch for the whole batch. Under an outer vmap (seeds) the
-        # cond would become a select that resets every step: there, step with auto_reset=False
-        # inside the vmap and call `reset_done` in a cond outside it, as the training program does.
-        return jax.lax.cond(jnp.any(stepped.terminated | stepped.truncated),
-                            lambda s: self.reset_done(model, s), lambda s: s, stepped)
+        return self.reset_ended(model, stepped)
+
+    def reset_ended(self, model, state: FamilyState, *, seed_axis: bool = False) -> FamilyState:
+        """`reset_done` in one `lax.cond` for the whole batch, taken only when some episode ended:
+        a reset costs ~15% of a walker control step and is needed only every episode_length-th
+        step. Under an outer vmap the cond would become a select that resets every step, so a
+        caller with seeds (the training program) steps with auto_reset=False inside its vmap and
+        calls this outside it on leaves [S, ...] with `seed_axis=True`."""
+        reset = lambda s: self.reset_done(model, s)
+        return jax.lax.cond(jnp.any(state.terminated | state.truncated),
+                            jax.vmap(reset) if seed_axis else reset, lambda s: s, state)
 
     def reset_done(self, model, state: FamilyState) -> FamilyState:
         """Envs whose episode ended (terminated or truncated) continue from a fresh reset; the

@@ -140,18 +140,12 @@ class Program:
         return s, metrics
 
     def _train_chunk(self, state: TrainState):
-        fam = self.family
-
-        def reset_ended(env):
-            # Outside the seed vmap, so this stays a branch: resets run only on the loop steps
-            # where some episode ended.
-            return jax.lax.cond(jnp.any(env.terminated | env.truncated),
-                                jax.vmap(lambda e: fam.reset_done(self.train_model, e)), lambda e: e, env)
-
         def body(carry, _):
             step, seeds = carry
             seeds, metrics = jax.vmap(self._iteration, in_axes=(None, 0))(step, seeds)
-            return (step + 1, seeds.replace(env=reset_ended(seeds.env))), metrics
+            # Outside the seed vmap, so the reset stays a branch taken only when an episode ended.
+            env = self.family.reset_ended(self.train_model, seeds.env, seed_axis=True)
+            return (step + 1, seeds.replace(env=env)), metrics
 
         (step, seeds), metrics = jax.lax.scan(body, (state.step, state.seeds), None,
                                               length=self.config.chunk_steps)
