@@ -108,9 +108,12 @@ register(FamilySpec(
 register(FamilySpec(
     name="cheetah_run_v0", task="CheetahRun",
     edit=perturb.capsule_fromto_half_length("torso"), values=(0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3, 1.4),
-    parameter="half-length of the torso capsule (radius kept: mass grows with length)",
+    parameter="half-length of the torso capsule (radius kept)",
     dmc_default=0.5,
-    notes="The thighs stay attached at +-0.5 along the torso, as in the original.",
+    notes="The thighs stay attached at +-0.5 along the torso, as in the original. The cheetah XML's "
+          "`settotalmass=\"14\"` rescales every body so the total stays 14: a longer torso takes a "
+          "larger share and the other links get lighter (torso 7.11 of 14 at A = .7, 9.05 at H = 1.4; "
+          "the thighs, shins and feet lose as much).",
 ))
 register(FamilySpec(
     name="finger_spin_v0", task="FingerSpin",

@@ -105,6 +105,13 @@ def static_differences(models: list[mjx.Model]) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _as_arrays(env):
+    """Playground states may hold Python scalars as leaves (CheetahRun's metrics and info do);
+    every leaf becomes an array, so the reset and step states have one structure and every tree
+    operation on them (selects, stacking, the replay) sees arrays with a dtype and a shape."""
+    return jax.tree.map(jnp.asarray, env)
+
+
 # Static differences that do not change these models' simulation: height-field bounding radii
 # (no family here has a height field; checked at build).
 _INERT_STATIC_FIELDS = ("geom_rbound_hfield",)
@@ -174,6 +181,12 @@ class Family:
         self.control_dt = float(self._task.dt) * action_repeat
         self.reset = jax.jit(self._reset)
         self.step = jax.jit(self._step)
+        # One env's reset and step as jitted functions: JAX traces each once per input shape and
+        # reuses the jaxpr wherever the family is stepped (the training chunk, its auto-reset, the
+        # evaluations), so a program traces MJX's large step a few times instead of many. XLA
+        # inlines the calls; the compiled program is the same.
+        self._reset_one_traced = jax.jit(self._reset_one)
+        self._step_one_traced = jax.jit(self._step_one)
 
     # -- building -----------------------------------------------------------------------------
     def _member_spec(self, value: float) -> mujoco.MjSpec:
@@ -213,6 +226,7 @@ class Family:
         with self._with_model(model) as task:
             env = task.reset(task_key)
             env = fidelity_lib.after_reset(self.spec.task, self.fidelity, task, env)
+        env = _as_arrays(env)
         zero = jnp.zeros((), jnp.float32)
         return FamilyState(env=env, obs=env.obs, next_obs=env.obs, reward=zero,
                            terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
@@ -222,7 +236,7 @@ class Family:
         def physics_step(env, a):
             with self._with_model(model) as task:
                 stepped = task.step(env, a)
-                return fidelity_lib.after_step(self.spec.task, self.fidelity, task, stepped, a)
+                return _as_arrays(fidelity_lib.after_step(self.spec.task, self.fidelity, task, stepped, a))
 
         env, reward, failed = wrappers.repeat_action(physics_step, state.env, action, self.action_repeat)
         key, sticky_key = jax.random.split(state.key)
@@ -233,7 +247,7 @@ class Family:
 
     def _reset_if_done_one(self, model, state: FamilyState):
         key, reset_key = jax.random.split(state.key)
-        fresh = self._reset_one(model, reset_key, state.member)
+        fresh = self._reset_one_traced(model, reset_key, state.member)
         return wrappers.auto_reset(state.replace(key=key), fresh, state.terminated | state.truncated)
 
     # -- the batch ----------------------------------------------------------------------------
@@ -253,7 +267,7 @@ class Family:
         shape = members.shape if envs_per_member is None else members.shape + (envs_per_member,)
         keys = jax.random.split(key, math.prod(shape)).reshape(shape + key.shape)
         member = jnp.broadcast_to(members.reshape(members.shape + (1,) * (len(shape) - 1)), shape)
-        return self._vmapped(self._reset_one, envs_per_member is not None, self.model_axes)(model, keys, member)
+        return self._vmapped(self._reset_one_traced, envs_per_member is not None, self.model_axes)(model, keys, member)
 
     def step_members(self, model, state: FamilyState, action: jax.Array, *,
                      auto_reset: bool | None = None) -> FamilyState:
@@ -265,7 +279,7 @@ class Family:
                 f"{self.name}: action must have shape {expected} ([members, "
                 f"{'envs_per_member, ' if state.t.ndim > 1 else ''}action_size]), got {tuple(action.shape)}"
             )
-        step = self._vmapped(self._step_one, state.t.ndim > 1, self.model_axes)
+        step = self._vmapped(self._step_one_traced, state.t.ndim > 1, self.model_axes)
         stepped = step(model, state, action.astype(jnp.float32))
         if not (self.auto_reset if auto_reset is None else auto_reset):
             return stepped

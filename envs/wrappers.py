@@ -45,7 +45,7 @@ def sticky_observation(key, obs, previous_seen, p: float):
 def auto_reset(stepped, fresh, done):
     """Where `done`, continue from `fresh` (a new episode) but keep the transition's reward,
     flags and `next_obs`, so the finished transition can still be stored."""
-    select = lambda a, b: jnp.where(jnp.reshape(done, done.shape + (1,) * (a.ndim - done.ndim)), a, b)
+    select = lambda a, b: jnp.where(jnp.reshape(done, done.shape + (1,) * (jnp.ndim(a) - done.ndim)), a, b)
     env = jax.tree.map(select, fresh.env, stepped.env)
     return stepped.replace(env=env, obs=select(fresh.obs, stepped.obs),
                            t=jnp.where(done, 0, stepped.t), key=stepped.key)

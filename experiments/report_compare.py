@@ -14,7 +14,17 @@ SPLITS = ("train", "interpolation", "extrapolation")
 
 
 def fmt(split):
+    if split is None:
+        return "—"
+    if len(split["per_seed"]) < 2:
+        return f"{split['mean']:.1f}"
     return f"{split['mean']:.1f} ± {split['stderr']:.1f}"
+
+
+def members(record, split):
+    """The members a split label stands for in this run (held-out = not trained on)."""
+    ids = record.get("members_by_split", {}).get(split, [])
+    return ",".join("ABCDEFGH"[i] for i in ids) or "—"
 
 
 def main(root: str) -> None:
@@ -30,12 +40,13 @@ def main(root: str) -> None:
              "Last evaluation of each run (deterministic policy, 2 episodes per member; mean ± standard",
              "error over 3 seeds, members averaged per seed). Held-out members act with the mean θ of the",
              "training members (zero-shot); few-shot fits θ alone on 100 transitions.", "",
-             "| method | loop steps | train | interpolation | extrapolation | few-shot interp. | few-shot extrap. | wall-clock |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| method | parameters | loop steps | gradient steps | train | interpolation | extrapolation | few-shot interp. | few-shot extrap. | wall-clock |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     errors = ["", "Latent model error per step of a k-step unroll of T on held-out members, at the zero-shot θ",
               "and after 100 θ-adaptation steps (mean over 3 seeds):", "",
               "| method | k | interpolation: zero-shot → adapted | extrapolation: zero-shot → adapted |",
               "|---|---|---|---|"]
+    labels = None
     for algo in ALGOS:
         run = os.path.join(root, algo)
         path = os.path.join(run, "eval.jsonl")
@@ -44,23 +55,39 @@ def main(root: str) -> None:
         evals = [json.loads(l) for l in open(path)]
         last = evals[-1]
         few = last.get("fewshot", {}).get("split", {})
-        lines.append(f"| {algo} | {last['step']} | " + " | ".join(fmt(last["split"][s]) for s in SPLITS)
-                     + f" | {fmt(few['interpolation']) if few else '—'} | {fmt(few['extrapolation']) if few else '—'}"
+        params_path = os.path.join(run, "parameters.json")
+        params = f"{json.load(open(params_path))['total']:,}" if os.path.exists(params_path) else "?"
+        chunks = [json.loads(l) for l in open(os.path.join(run, "metrics.jsonl"))]
+        config = json.load(open(os.path.join(run, "config.json")))
+        # Gradient steps of the critic: one per update, and one per member under per_task.
+        per_update = len(last.get("members_by_split", {}).get("train", [])) if config["update"] == "per_task" else 1
+        steps = int(sum(c.get("updates", 0) for c in chunks) * config.get("updates_per_step", 1) * per_update)
+        split_of = last["members_by_split"] if "members_by_split" in last else {}
+        lines.append(f"| {algo} | {params} | {last['step']} | {steps:,} | "
+                     + " | ".join(fmt(last["split"].get(s)) for s in SPLITS)
+                     + f" | {fmt(few.get('interpolation'))} | {fmt(few.get('extrapolation'))}"
                      + f" | {wall.get(algo, '?')} s |")
+        labels = {s: members(last, s) for s in SPLITS} if split_of else None
         for k, per_split in sorted(last.get("model_error", {}).items(), key=lambda kv: int(kv[0][1:])):
             cells = []
             for s in ("interpolation", "extrapolation"):
+                if s not in per_split:
+                    cells.append("—")
+                    continue
                 curve = np.asarray(per_split[s]).mean(0)
                 cells.append(f"{curve[0]:.3f} → {curve[-1]:.3f}")
             errors.append(f"| {algo} | {k[1:]} | " + " | ".join(cells) + " |")
         dest = os.path.join(out, algo)
         os.makedirs(dest, exist_ok=True)
-        for name in ("config.json", "eval.jsonl", "metrics.jsonl", "timings.json"):
+        for name in ("config.json", "eval.jsonl", "metrics.jsonl", "timings.json", "parameters.json"):
             if os.path.exists(os.path.join(run, name)):
                 shutil.copy(os.path.join(run, name), dest)
     for name in ("curves.png", "curves_model_error.png"):
         if os.path.exists(os.path.join(root, name)):
             shutil.copy(os.path.join(root, name), out)
+    if labels:
+        lines.insert(5, "Members: " + "; ".join(f"{s} = {m}" for s, m in labels.items()) + ".")
+        lines.insert(6, "")
     text = "\n".join(lines + errors) + "\n"
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(text)

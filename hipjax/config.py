@@ -14,17 +14,9 @@ ALGOS = ("sac", "hipbmdp", "hipbmdp_nobisim", "deepmdp", "pcgrad", "gradnorm", "
 # Baselines whose gradient combiners need every task's rows in one batch.
 JOINT_ONLY_ALGOS = ("pcgrad", "gradnorm")
 UPDATE_SCHEDULES = ("per_task", "joint")
-
-# The task-bisimulation weight α_ψ per family (paper's table; the code used 0.01 throughout).
-ALPHA_PSI = {
-    "finger_spin": 0.1, "cheetah_run": 0.1, "walker_run_v0": 1.0, "walker_run_v1": 0.01,
-}
-
-# Distral's α per family (paper's table); other families 0.01.
-DISTRAL_ALPHA = {
-    "finger_spin": 0.05, "cheetah_run": 0.01, "walker_run_v0": 0.05, "walker_run_v1": 0.01,
-}
-
+# The original's one shared replay buffer and its batch (shared/REFERENCE.md).
+PAPER_REPLAY = 1_000_000
+PAPER_BATCH = 128
 
 def _require(ok: bool, field: str, message: str) -> None:
     if not ok:
@@ -92,9 +84,22 @@ class SACConfig:
     target_update_period: int = 2
     log_std_min: float = -10.0
     log_std_max: float = 2.0
+    # φ(o) in front of actor and critic, for every method (SAC-AE's structure, which the paper's
+    # baselines share with HiP-BMDP): "mlp" = obs -> encoder_hidden -> latent_dim -> LayerNorm
+    # -> tanh, trained by the critic (and by HiP-BMDP/DeepMDP's model losses); "none" = raw obs.
+    encoder: str = "mlp"
+    encoder_hidden: tuple[int, ...] = (256,)
+    latent_dim: int = 50
+    encoder_tau: float = 0.05       # the original's encoder τ
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(self.hidden))
+        object.__setattr__(self, "encoder_hidden", tuple(self.encoder_hidden))
+        _require(self.encoder in ("mlp", "none"), "sac.encoder", f"must be 'mlp' or 'none', got {self.encoder!r}")
+        _require(all(isinstance(h, int) and h >= 1 for h in self.encoder_hidden), "sac.encoder_hidden",
+                 f"must be positive layer widths, got {self.encoder_hidden}")
+        _positive_int(self, "latent_dim")
+        _in_range(self, "encoder_tau", 0.0, 1.0, lo_open=True)
         _require(len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden),
                  "sac.hidden", f"must be positive layer widths, got {self.hidden}")
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_temperature"):
@@ -109,19 +114,29 @@ class SACConfig:
 
 @dataclasses.dataclass(frozen=True)
 class HiPBMDPConfig:
-    """State encoder φ, task encoder ψ, Gaussian dynamics T(z, a, θ), reward model, and the
-    task-bisimulation loss (used by hipbmdp, hipbmdp_nobisim and, without ψ, deepmdp)."""
+    """Task encoder ψ, Gaussian dynamics T(z, a, θ), reward model, and the task-bisimulation
+    loss (used by hipbmdp, hipbmdp_nobisim and, without ψ, deepmdp). The encoder φ is `sac`'s.
 
-    latent_dim: int = 50            # φ(o): MLP -> 50 -> LayerNorm -> tanh
-    encoder_hidden: int = 256
+    Loss scales (per sample, then averaged over the batch):
+      model_loss "mse"       L_T = mean over the latent dims of (T(z, a, θ) − φ(o'))²: eq. 3's MSE
+                 "half_mse"  0.5 × that: the original code's `0.5 * mean(diff²)` (exactly ½ "mse")
+                 "nll"       mean over the latent dims of the Gaussian NLL (σ learned)
+      bisim_loss "per_sample"       mean over pairs of (‖θ_i − θ_j‖ − W2_ij)²: eq. 3's MSE
+                 "batch_frobenius"  (‖Θ − Θ'‖_F − ‖W‖₂)², the original code's one norm over the
+                                    whole batch of N pairs: at most N × "per_sample" (equal when the
+                                    θ distances are proportional to the W2 distances)
+    """
+
     theta_dim: int = 50             # ψ(id): embedding 50 -> ReLU -> 100 -> ReLU -> 50
     psi_hidden: int = 100
     model_hidden: int = 200
-    alpha_psi: Optional[float] = None  # None: the family's value (ALPHA_PSI), else 0.01
-    model_loss: str = "mse"         # "mse" on the predicted mean (eq. 3) or "nll" (σ learned)
+    alpha_psi: Optional[float] = None  # None: the family's value (agents.hipbmdp.ALPHA_PSI)
+    model_loss: str = "mse"
+    bisim_loss: str = "per_sample"
     pairing: str = "same_latent"    # "same_latent" (eq. 2, original code) or "own_states" (eq. 3)
+    w2_action: str = "buffer"       # W2 at the buffer action (original code) or at π(s) ("policy", eq. 3)
+    freeze_psi: bool = False        # ψ never steps (the original's nobisim: contrastive.should_use=False)
     model_lr: float = 1e-3
-    encoder_tau: float = 0.05
     model_weight: float = 1.0
     reward_weight: float = 1.0
     fewshot_transitions: int = 100
@@ -129,17 +144,17 @@ class HiPBMDPConfig:
     fewshot_lr: float = 1e-2
 
     def __post_init__(self):
-        _positive_int(self, "latent_dim", "encoder_hidden", "theta_dim", "psi_hidden", "model_hidden",
-                      "fewshot_transitions", "fewshot_steps")
+        _positive_int(self, "theta_dim", "psi_hidden", "model_hidden", "fewshot_transitions", "fewshot_steps")
         if self.alpha_psi is not None:
             _in_range(self, "alpha_psi", 0.0, float("inf"), hi_open=True)
-        _require(self.model_loss in ("mse", "nll"), "hipbmdp.model_loss",
-                 f"must be 'mse' or 'nll', got {self.model_loss!r}")
-        _require(self.pairing in ("same_latent", "own_states"), "hipbmdp.pairing",
-                 f"must be 'same_latent' or 'own_states', got {self.pairing!r}")
+        for name, choices in (("model_loss", ("mse", "half_mse", "nll")),
+                              ("bisim_loss", ("per_sample", "batch_frobenius")),
+                              ("pairing", ("same_latent", "own_states")), ("w2_action", ("buffer", "policy"))):
+            _require(getattr(self, name) in choices, f"hipbmdp.{name}",
+                     f"must be one of {choices}, got {getattr(self, name)!r}")
+        _require(isinstance(self.freeze_psi, bool), "hipbmdp.freeze_psi", f"must be a bool, got {self.freeze_psi!r}")
         for name in ("model_lr", "fewshot_lr"):
             _in_range(self, name, 0.0, float("inf"), lo_open=True, hi_open=True)
-        _in_range(self, "encoder_tau", 0.0, 1.0, lo_open=True)
         _in_range(self, "model_weight", 0.0, float("inf"), hi_open=True)
         _in_range(self, "reward_weight", 0.0, float("inf"), hi_open=True)
 
@@ -153,10 +168,11 @@ class BaselineConfig:
     gradnorm_lr: float = 1e-6       # Adam on the task weights
     gradnorm_min_weight: float = 1e-3  # weights clamped below here, then renormalised to sum to T
     gradnorm_reference: str = "initial"  # loss ratio against L_i(0) ("initial") or the last update's ("previous", mtrl's code)
-    distral_alpha: Optional[float] = None  # None: the family's value (DISTRAL_ALPHA), else 0.01
+    distral_alpha: Optional[float] = None  # None: the family's value (agents.distral.DISTRAL_ALPHA)
     distral_kl: str = "central_to_task"    # π0's loss: KL(π0‖π_i) (mtrl's code) or "task_to_central" KL(π_i‖π0) (Distral paper)
     distral_regularise_actor: bool = False  # task actor also minimises -α_d log π0 + α_d log π_i (mtrl: plain SAC actor loss)
     distral_eval_policy: str = "task"  # deterministic acting on training members: π_i ("task") or π0 ("central", mtrl's)
+    distral_data: str = "own"       # each task learner's batch: its own member's rows ("own") or rows of all members ("shared", mtrl's shared buffer)
 
     def __post_init__(self):
         _require(self.pcgrad_mode in ("one", "all"), "baselines.pcgrad_mode",
@@ -174,6 +190,8 @@ class BaselineConfig:
                  f"must be a bool, got {self.distral_regularise_actor!r}")
         _require(self.distral_eval_policy in ("task", "central"), "baselines.distral_eval_policy",
                  f"must be 'task' or 'central', got {self.distral_eval_policy!r}")
+        _require(self.distral_data in ("own", "shared"), "baselines.distral_data",
+                 f"must be 'own' or 'shared', got {self.distral_data!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,6 +206,7 @@ class Config:
     batch_size: int = 128           # per training member
     replay_capacity: int = 100_000  # transitions per member
     warmup_steps: int = 1_000       # loop steps of uniform random actions before updates
+    warmup_burst: bool = False      # the original's: at loop step warmup_steps, warmup_steps updates at once
     update: str = "joint"           # "per_task" (Algorithm 1) or "joint" (one task-stratified batch)
     updates_per_step: int = 1
     chunk_steps: int = 1_000        # loop steps per compiled chunk call
@@ -213,40 +232,55 @@ class Config:
                  f"must be an integer >= 0, got {self.warmup_steps!r}")
         _require(self.batch_size <= self.replay_capacity, "batch_size",
                  f"({self.batch_size}) cannot exceed replay_capacity ({self.replay_capacity})")
+        _require(isinstance(self.warmup_burst, bool), "warmup_burst", f"must be a bool, got {self.warmup_burst!r}")
         _require(self.warmup_steps >= 1 or self.batch_size <= 1, "warmup_steps",
                  "must be >= 1 so the replay holds data before the first update")
         _require(self.hipbmdp.pairing != "own_states" or self.update == "joint", "hipbmdp.pairing",
                  "'own_states' pairs rows of a task-stratified batch and needs update='joint'")
         _require(self.algo not in JOINT_ONLY_ALGOS or self.update == "joint", "update",
                  f"{self.algo} combines per-task gradients of one task-stratified batch and needs update='joint'")
+        _require(self.baselines.distral_data != "shared" or self.update == "joint", "baselines.distral_data",
+                 "'shared' draws each task learner's batch from all members' rows and needs update='joint'")
+        _require(self.algo not in ("hipbmdp", "hipbmdp_nobisim", "deepmdp") or self.sac.encoder != "none",
+                 "sac.encoder", f"{self.algo}'s latent model needs an encoder: set sac.encoder='mlp'")
         _require(self.eval_every % self.chunk_steps == 0, "eval_every",
                  f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.eval_every}")
         _require(self.checkpoint_every % self.chunk_steps == 0, "checkpoint_every",
                  f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.checkpoint_every}")
 
-    # -- derived --------------------------------------------------------------------------------
-    def alpha_psi(self) -> float:
-        if self.algo == "hipbmdp_nobisim":
-            return 0.0
-        if self.hipbmdp.alpha_psi is not None:
-            return self.hipbmdp.alpha_psi
-        name = self.env.name
-        for key, value in ALPHA_PSI.items():
-            if name == key or name.startswith(key):
-                return value
-        return 0.01
-
     # -- presets and (de)serialisation ----------------------------------------------------------
     @classmethod
     def preset(cls, name: str, **overrides) -> "Config":
+        """"cpu": the small defaults. "paper": what the paper ran (shared/REFERENCE.md), on state
+        observations: 1M loop steps, 10 seeds, 1 500 warm-up steps, evaluation every 10k on 10
+        episodes, dm_control's physics, actor and critic 1024×2, one shared buffer of 1e6 split
+        over the training members, Algorithm 1's per-member updates of 128. The learning rates,
+        τs, periods, temperature and α_ψ / Distral α per family are the defaults already.
+        PCGrad and GradNorm combine per-member gradients of one stratified batch, so they run
+        update="joint" with as many gradient steps per loop step as the per-member methods take
+        (one per training member) on as many samples each (128 = members × batch_size)."""
         if name == "cpu":
             return replace(cls(), **overrides)
         if name == "paper":
-            base = cls(steps=1_000_000, seeds=10, replay_capacity=1_000_000 // 4, warmup_steps=1_500,
-                       update="per_task", eval_every=10_000, eval_episodes=10,
-                       sac=SACConfig(hidden=(1024, 1024)),
-                       hipbmdp=HiPBMDPConfig(encoder_hidden=1024))
-            return replace(base, **overrides)
+            import envs
+
+            env = overrides.get("env")
+            env_name = env.name if isinstance(env, EnvConfig) else env if isinstance(env, str) else \
+                overrides.get("env.name", EnvConfig().name)
+            members = overrides.get("env.train_members", env.train_members if isinstance(env, EnvConfig) else None)
+            num_train = len(members) if members is not None else len(envs.families.get(env_name).split["train"])
+            batch = PAPER_BATCH
+            algo = overrides.get("algo", "sac")
+            schedule = dict(update="per_task", batch_size=batch, updates_per_step=1)
+            if algo in JOINT_ONLY_ALGOS:
+                schedule = dict(update="joint", batch_size=max(1, batch // num_train), updates_per_step=num_train)
+            # An EnvConfig given whole is taken as it is; otherwise dm_control's physics.
+            env = env if isinstance(env, EnvConfig) else EnvConfig(name=env_name, fidelity="dmc")
+            base = cls(env=env, steps=1_000_000, seeds=10,
+                       replay_capacity=PAPER_REPLAY // num_train, warmup_steps=1_500, eval_every=10_000,
+                       eval_episodes=10, checkpoint_every=10_000, **schedule,
+                       sac=SACConfig(hidden=(1024, 1024), encoder_hidden=(1024,)))
+            return replace(base, **{k: v for k, v in overrides.items() if k not in ("env", "env.name")})
         raise ValueError(f"unknown preset {name!r}; presets: cpu, paper")
 
     def to_dict(self) -> dict:

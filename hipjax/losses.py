@@ -24,14 +24,21 @@ def tanh_gaussian_log_prob(action_pre_tanh: jax.Array, mean: jax.Array, log_std:
     return _log_prob(action_pre_tanh, (action_pre_tanh - mean) * jnp.exp(-log_std), log_std)
 
 
-def tanh_gaussian_sample_and_log_prob(key: jax.Array, mean: jax.Array,
-                                      log_std: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """A reparameterised sample a = tanh(mean + std·ε) and its log density, shape mean.shape[:-1]."""
+def tanh_gaussian_sample(key: jax.Array, mean: jax.Array,
+                         log_std: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """A reparameterised sample a = tanh(u), u = mean + std·ε: (a, u, log density of a)."""
     chex.assert_equal_shape([mean, log_std])
     noise = jax.random.normal(key, mean.shape, mean.dtype)
     u = mean + jnp.exp(log_std) * noise
     # The Gaussian term from ε itself: (u - mean)/std loses precision when std is ~e^-10.
-    return jnp.tanh(u), _log_prob(u, noise, log_std)
+    return jnp.tanh(u), u, _log_prob(u, noise, log_std)
+
+
+def tanh_gaussian_sample_and_log_prob(key: jax.Array, mean: jax.Array,
+                                      log_std: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(a, log density of a) of `tanh_gaussian_sample`."""
+    action, _, log_prob = tanh_gaussian_sample(key, mean, log_std)
+    return action, log_prob
 
 
 def soft_bellman_target(reward: jax.Array, terminated: jax.Array, next_q1: jax.Array, next_q2: jax.Array,
@@ -73,7 +80,17 @@ def task_bisim_loss(theta1: jax.Array, theta2: jax.Array, w2: jax.Array) -> jax.
     return jnp.mean((euclidean_distance(theta1, theta2) - jax.lax.stop_gradient(w2)) ** 2)
 
 
+def task_bisim_loss_batch_frobenius(theta1: jax.Array, theta2: jax.Array, w2: jax.Array) -> jax.Array:
+    """The original code's form: (‖Θ1 − Θ2‖_F − ‖w2‖₂)², one norm over the whole batch of N pairs.
+    With d the per-pair θ distances, this is (‖d‖ − ‖w2‖)² ≤ ‖d − w2‖² = N·task_bisim_loss,
+    with equality when d and w2 are proportional."""
+    chex.assert_rank([theta1, theta2, w2], [2, 2, 1])
+    frobenius = _safe_sqrt(jnp.sum((theta1 - theta2) ** 2))
+    return (frobenius - jax.lax.stop_gradient(_safe_sqrt(jnp.sum(w2 ** 2)))) ** 2
+
+
 def gaussian_nll(mean: jax.Array, std: jax.Array, target: jax.Array) -> jax.Array:
-    """Per sample (last axis summed) diagonal Gaussian negative log-likelihood, constant dropped."""
+    """Per sample diagonal Gaussian negative log-likelihood, averaged over the last axis (the
+    scale of a per-dimension MSE), constant dropped."""
     chex.assert_equal_shape([mean, std, target])
-    return jnp.sum(0.5 * ((target - mean) / std) ** 2 + jnp.log(std), axis=-1)
+    return jnp.mean(0.5 * ((target - mean) / std) ** 2 + jnp.log(std), axis=-1)

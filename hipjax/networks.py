@@ -56,8 +56,8 @@ class TwinCritic(nn.Module):
 
 
 class StateEncoder(nn.Module):
-    """φ(o): MLP -> latent -> LayerNorm -> tanh (the original's output head); the pixel encoder
-    plugs into the same slot with the same head."""
+    """φ(o): MLP -> latent -> LayerNorm -> tanh (the output head of the original's pixel encoder,
+    after an MLP instead of its convolutions)."""
 
     hidden: tuple[int, ...]
     latent_dim: int

@@ -20,8 +20,8 @@ from flax import struct
 
 import envs
 from hipjax import algorithms, evaluate as evaluate_lib, replay as replay_lib
-from hipjax.agents import sac
 from hipjax.config import Config
+from hipjax.schedule import cond_or_zero_metrics, periodic
 from hipjax.types import Transition
 
 
@@ -55,7 +55,14 @@ class Program:
         self.family = family
         self.train_members = tuple(config.env.train_members or family.split["train"])
         self.algo = algorithms.make(config, family.obs_size, family.action_size, self.train_members)
+        parts = self.algo.parts
+        if parts is not None and parts.uses_task_encoder and family.episode_length < max(evaluate_lib.HORIZONS):
+            raise ValueError(
+                f"{config.algo}'s evaluation unrolls the latent model {max(evaluate_lib.HORIZONS)} steps within "
+                f"one episode, but episodes of {family.name} last {family.episode_length} agent steps "
+                f"(env.episode_length / action_repeat); raise env.episode_length or lower env.action_repeat")
         self.train_model, _ = family.members_model(self.train_members)
+        self.eval_model, _ = family.members_model(np.repeat(np.arange(len(family.members)), config.eval_episodes))
         self.train_chunk = jax.jit(self._train_chunk, donate_argnums=0)
         self.evaluate = jax.jit(self._evaluate)
         self.init = jax.jit(self._init)
@@ -124,15 +131,24 @@ class Program:
             member=env.member))
 
         updating = step >= cfg.warmup_steps
-        agent, metrics = sac.cond_or_zero_metrics(
-            updating, lambda agent, key: self._updates(agent, replay, key, step), s.agent, k_update)
+        updates = lambda agent, key: self._updates(agent, replay, key, step)
+        regular = lambda agent, key: cond_or_zero_metrics(updating, updates, agent, key)
+        if cfg.warmup_burst and cfg.warmup_steps > 0:
+            # The original's: when warm-up ends, warmup_steps updates at once (all at this loop step).
+            def burst(agent, key):
+                agent, metrics = jax.lax.scan(updates, agent, jax.random.split(key, cfg.warmup_steps))
+                return agent, jax.tree.map(jnp.mean, metrics)
+
+            agent, metrics = jax.lax.cond(step == cfg.warmup_steps, burst, regular, s.agent, k_update)
+        else:
+            agent, metrics = regular(s.agent, k_update)
 
         done = env.terminated | env.truncated
         episode_return = s.episode_return + env.reward
         s = SeedState(env=env, agent=agent, replay=replay, key=key,
                       episode_return=jnp.where(done, 0.0, episode_return),
                       last_return=jnp.where(done, episode_return, s.last_return))
-        actor_step = updating & sac.periodic(step, cfg.sac.actor_update_period)
+        actor_step = updating & periodic(step, cfg.sac.actor_update_period)
         metrics = dict(metrics, updated=updating.astype(jnp.float32), actor_updated=actor_step.astype(jnp.float32),
                        reward=jnp.mean(env.reward))
         return s, metrics
@@ -168,12 +184,17 @@ class Program:
         """Mean return per member [M] of `eval_episodes` episodes under act(obs, member, key)."""
         fam, cfg = self.family, self.config
         k_reset, k_act = jax.random.split(key)
-        state = fam.reset_members(fam.model, k_reset, np.arange(len(fam.members)), cfg.eval_episodes)
+        # One flat axis of members × episodes (member-major) rather than a nested vmap: the few-shot
+        # collection steps [members] the same way, so JAX traces and batches the MJX step for both
+        # once (tracing MJX dominates the build of a program).
+        members = np.repeat(np.arange(len(fam.members)), cfg.eval_episodes)
+        model = self.eval_model
+        state = fam.reset_members(model, k_reset, members)
 
         def body(carry, k):
             state, total, alive = carry
             # One episode per env: nothing to reset.
-            state = fam.step_members(fam.model, state, act(state.obs, state.member, k), auto_reset=False)
+            state = fam.step_members(model, state, act(state.obs, state.member, k), auto_reset=False)
             total = total + jnp.where(alive, state.reward, 0.0)
             alive = alive & ~(state.terminated | state.truncated)
             return (state, total, alive), None
@@ -181,7 +202,7 @@ class Program:
         zeros = jnp.zeros(state.t.shape, jnp.float32)
         (_, total, _), _ = jax.lax.scan(body, (state, zeros, jnp.ones(state.t.shape, bool)),
                                         jax.random.split(k_act, fam.episode_length))
-        return total.mean(axis=1)
+        return total.reshape(len(fam.members), cfg.eval_episodes).mean(axis=1)
 
     def _evaluate_seed(self, agent, key):
         k_zero, k_collect, k_few = jax.random.split(key, 3)
@@ -193,14 +214,16 @@ class Program:
         h = self.config.hipbmdp
         horizon = max(evaluate_lib.HORIZONS)
         sample = lambda obs, member, k: self.algo.act(agent, obs, member, k, False)
-        obs, action, reward = evaluate_lib.collect(self.family, self.family.model, sample, k_collect,
-                                                   h.fewshot_transitions + horizon)
+        data = evaluate_lib.collect(self.family, self.family.model, sample, k_collect,
+                                    h.fewshot_transitions + horizon)
         k = h.fewshot_transitions
+        theta0 = parts.theta_table(agent)
         theta, curves = evaluate_lib.adapt_theta(
-            parts, agent, parts.theta_table(agent), obs[:k + 1], action[:k], reward[:k],
-            obs[k:], action[k:], h.fewshot_steps, h.fewshot_lr)
+            parts, agent, theta0, jax.tree.map(lambda x: x[:k], data), jax.tree.map(lambda x: x[k:], data),
+            h.fewshot_steps, h.fewshot_lr)
         adapted = lambda obs, member, k: parts.act(agent, obs, member, k, True, theta_table=theta)
-        return {**out, "fewshot_returns": self._returns(adapted, k_few), **curves}
+        return {**out, "fewshot_returns": self._returns(adapted, k_few), **curves,
+                "theta": theta0, "theta_fewshot": theta}
 
     def _evaluate(self, state: TrainState) -> dict:
         """Per seed: deterministic-policy return per member [S, 8] (zero-shot θ for held-out

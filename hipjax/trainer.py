@@ -32,6 +32,7 @@ class Result:
     metrics: list[dict]       # one record per chunk
     evaluations: list[dict]   # one record per evaluation
     timings: dict
+    parameters: dict          # parameter_count of the agent
 
 
 def _sigterm_as_interrupt():
@@ -57,11 +58,29 @@ def split_returns(returns: np.ndarray, split: dict) -> dict:
     return out
 
 
+def evaluation_split(values, train_members) -> dict:
+    """{train, interpolation, extrapolation} -> member ids, from the members actually trained:
+    a held-out member is an interpolation when its parameter lies between the smallest and the
+    largest trained value, else an extrapolation (the paper's split for B, C, F, G). Empty
+    splits are left out."""
+    trained = sorted(int(m) for m in train_members)
+    lo, hi = min(values[m] for m in trained), max(values[m] for m in trained)
+    held = [m for m in range(len(values)) if m not in trained]
+    split = {"train": tuple(trained),
+             "interpolation": tuple(m for m in held if lo < values[m] < hi),
+             "extrapolation": tuple(m for m in held if not lo < values[m] < hi)}
+    return {k: v for k, v in split.items() if v}
+
+
 def evaluation_record(step: int, out: dict, split: dict) -> dict:
-    """Per seed and member as computed; per split averaged over members, then over seeds."""
+    """Per seed and member as computed; per split averaged over members, then over seeds.
+    `split` comes from `evaluation_split` (the members trained), and is stored with the record."""
     returns = np.asarray(out["returns"])
     ev = {"step": step, "returns": returns.tolist(), "member_mean": returns.mean(0).tolist(),
-          "split": split_returns(returns, split)}
+          "members_by_split": {k: list(v) for k, v in split.items()}, "split": split_returns(returns, split)}
+    for key in ("theta", "theta_fewshot"):
+        if key in out:
+            ev[key] = np.asarray(out[key]).tolist()          # [S, 8, θ]: zero-shot θ table, fitted θ
     if "fewshot_returns" in out:
         few = np.asarray(out["fewshot_returns"])
         ev["fewshot"] = {"returns": few.tolist(), "split": split_returns(few, split)}
@@ -106,11 +125,15 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
         checkpoint.check_compatible(program.config, config)
     program = program or build(config)
     family = program.family
+    split = evaluation_split(family.values, program.train_members)
     timings = {"train_members": len(program.train_members)}
     t0 = time.perf_counter()
     state = program.init(jax.random.PRNGKey(config.seed))
     jax.block_until_ready(state)
     timings["init_s"] = time.perf_counter() - t0
+    parameters = parameter_count(jax.tree.map(lambda x: x[0], state.seeds.agent))
+    with open(os.path.join(run_dir, "parameters.json"), "w") as f:
+        json.dump(parameters, f, indent=2)
     if resume:
         restored = checkpoint.restore(mgr, state, config)
         if restored is not None:
@@ -142,13 +165,15 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                     f"{', '.join(bad)} (seeds {np.flatnonzero(~summary['finite']).tolist()}). "
                     f"The last good checkpoint in {run_dir}/checkpoints is kept; lower the learning rates "
                     "or check the rewards, then resume or restart.")
+            scalars = {k: v for k, v in summary.items() if k not in ("finite", "finite_by_part", "last_return")}
             record = {"step": step, "env_steps": step * transitions_per_step,
                       "env_steps_per_s": config.chunk_steps * transitions_per_step / max(time.perf_counter() - t0, 1e-9),
-                      **{k: np.mean(v) for k, v in summary.items() if k not in ("finite", "finite_by_part", "last_return")},
-                      "last_return": np.nanmean(summary["last_return"], axis=0) if np.isfinite(summary["last_return"]).any() else None}
+                      **{k: np.mean(v) for k, v in scalars.items()},
+                      "last_return": np.nanmean(summary["last_return"], axis=0) if np.isfinite(summary["last_return"]).any() else None,
+                      "per_seed": {k: np.asarray(v).tolist() for k, v in scalars.items()}}
             if step % config.eval_every == 0 or step == config.steps:
                 t0 = time.perf_counter()
-                ev = evaluation_record(step, jax.device_get(evaluate(state)), family.split)
+                ev = evaluation_record(step, jax.device_get(evaluate(state)), split)
                 eval_time += time.perf_counter() - t0
                 log.write("eval", ev)
                 evals.append(ev)
@@ -177,18 +202,40 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     with open(os.path.join(run_dir, "timings.json"), "w") as f:
         json.dump(timings, f, indent=2)
     return Result(config=config, run_dir=run_dir, state=state, metrics=metrics_log, evaluations=evals,
-                  timings=timings)
+                  timings=timings, parameters=parameters)
+
+
+def parameter_count(agent) -> dict:
+    """Trainable parameters of one seed's agent: every `*params` field of its state (nested
+    states included), target copies excluded. {"total": n, "by_part": {path: n}}."""
+    parts = {}
+
+    def walk(node, prefix):
+        if dataclasses.is_dataclass(node):
+            for f in dataclasses.fields(node):
+                if f.name.endswith("params") and not f.name.startswith("target"):
+                    parts[prefix + f.name] = int(sum(np.size(x) for x in jax.tree.leaves(getattr(node, f.name))))
+                elif dataclasses.is_dataclass(getattr(node, f.name)):
+                    walk(getattr(node, f.name), f"{prefix}{f.name}.")
+
+    walk(agent, "")
+    return {"total": sum(parts.values()), "by_part": {k: v for k, v in parts.items() if v}}
 
 
 def summary_text(result: Result) -> str:
     cfg = result.config
-    lines = [f"hipjax: {cfg.algo} on {cfg.env.name}, {cfg.steps} loop steps x {cfg.seeds} seed(s)"]
+    lines = [f"hipjax: {cfg.algo} on {cfg.env.name}, {cfg.steps} loop steps x {cfg.seeds} seed(s), "
+             f"{result.parameters['total']:,} parameters"]
     if result.evaluations:
         last = result.evaluations[-1]
-        lines.append(f"evaluation at loop step {last['step']} ({cfg.eval_episodes} episode(s) per member, "
-                     "mean ± standard error over seeds):")
+        spread = cfg.seeds >= 2
+        lines.append(f"evaluation at loop step {last['step']} ({cfg.eval_episodes} episode(s) per member, mean"
+                     + (" ± standard error over seeds" if spread else " of the one seed") + "):")
+        label = lambda name: f"{name} ({','.join(envs.MEMBERS[m] for m in last['members_by_split'][name])})"
+        cell = lambda v: f"{v['mean']:8.1f}" + (f" ± {v['stderr']:.1f}" if spread else "")
         for name, v in last["split"].items():
-            lines.append(f"  {name:<14} {v['mean']:8.1f} ± {v['stderr']:.1f}")
+            few = last.get("fewshot", {}).get("split", {}).get(name)
+            lines.append(f"  {label(name):<26} {cell(v)}" + (f"   few-shot {cell(few)}" if few and name != "train" else ""))
         members = "  ".join(f"{m}:{r:.0f}" for m, r in zip(envs.MEMBERS, last["member_mean"]))
         lines.append(f"  per member     {members}")
     t = result.timings

@@ -10,7 +10,7 @@ import pytest
 from conftest import random_batch
 
 import hipjax
-from hipjax import algorithms, optim
+from hipjax import algorithms, losses, optim
 from hipjax.agents import distral
 from hipjax.config import BaselineConfig, Config, SACConfig
 
@@ -145,6 +145,27 @@ def test_gradnorm_first_step_direction_and_default_init():
     np.testing.assert_allclose(new2.reference_loss, [2.0, 5.0])   # "initial": kept
 
 
+def test_gradnorm_combiner_by_hand():
+    """∇ (1/T) Σ w_i L_i: with w = (2, 0.5) and per-task gradients g_1, g_2 of a tree."""
+    weights = jnp.array([2.0, 0.5])
+    grads = {"a": jnp.array([[1.0, -2.0], [4.0, 6.0]]), "b": {"c": jnp.array([[3.0], [-8.0]])}}
+    got = optim.gradnorm_combine(weights, grads)
+    np.testing.assert_allclose(got["a"], [(2 * 1 + 0.5 * 4) / 2, (2 * -2 + 0.5 * 6) / 2])
+    np.testing.assert_allclose(got["b"]["c"], [(2 * 3 + 0.5 * -8) / 2])
+    # Equal weights give the plain mean of the tasks' gradients.
+    np.testing.assert_allclose(optim.gradnorm_combine(jnp.ones(2), grads)["a"], [2.5, 2.0])
+
+
+def test_gradnorm_reads_the_critic_heads_not_the_encoder(agents, batch):
+    """The encoder is shared by the tasks, so it is combined with the critic, but GradNorm's
+    'last shared layer' is the critic heads' output layers, as without an encoder."""
+    _, agent, update = agents["gradnorm"]
+    assert agent.sac.encoder_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == OBS
+    new, metrics = update(agent, batch, jax.random.PRNGKey(0), 0)
+    assert not _tree_equal(new.sac.encoder_params, agent.sac.encoder_params)
+    assert np.isfinite(float(metrics["critic_loss"]))
+
+
 def test_last_dense_layers_picks_output_layers():
     params = {"params": {"MLP_0": {f"Dense_{i}": {"kernel": i} for i in range(11)},
                          "MLP_1": {"Dense_0": {"kernel": 0}, "Dense_1": {"kernel": 1}}}}
@@ -276,20 +297,24 @@ def test_distral_has_t_independent_copies(agents, batch):
 
 def test_distral_acting_routes_members(agents):
     algo, agent, _ = agents["distral"]
-    parts_actor = distral.sac._networks(_config("distral").sac, ACT)[0]
-    apply = jax.jit(parts_actor.apply)
+    parts = distral.Parts(_config("distral"), OBS, ACT, TRAIN)
+    task_policy, central_policy = jax.jit(parts.task_policy), jax.jit(parts.central_policy)
     action, _ = _act_both(algo)(agent, jax.random.PRNGKey(0))
     for member in range(8):
-        if member in TRAIN:
-            params = jax.tree.map(lambda x: x[TRAIN.index(member)], agent.tasks.actor_params)
-        else:
-            params = agent.central_params     # held-out member: π0
-        mean, _ = apply(params, ACT_OBS[member])
+        if member in TRAIN:   # π_i on its own encoder φ_i
+            mean, _ = task_policy(jax.tree.map(lambda x: x[TRAIN.index(member)], agent.tasks), ACT_OBS[member])
+        else:                 # held-out member: π0 on φ_0
+            mean, _ = central_policy(agent.central_params, ACT_OBS[member])
         np.testing.assert_allclose(action[member], jnp.tanh(mean), rtol=1e-5, atol=1e-6)
+    # Each policy reads its own encoder: another task's φ gives another action.
+    other = jax.tree.map(lambda x: x[1], agent.tasks).replace(encoder_params=agent.central_params["encoder"])
+    assert not np.allclose(task_policy(other, ACT_OBS[TRAIN[1]])[0],
+                           task_policy(jax.tree.map(lambda x: x[1], agent.tasks), ACT_OBS[TRAIN[1]])[0])
     central = algorithms.make(dataclasses.replace(
         _config("distral"), baselines=BaselineConfig(distral_eval_policy="central")), OBS, ACT, TRAIN)
     action, _ = _act_both(central)(agent, jax.random.PRNGKey(0))
-    np.testing.assert_allclose(action, jnp.tanh(apply(agent.central_params, ACT_OBS)[0]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(action, jnp.tanh(central_policy(agent.central_params, ACT_OBS)[0]),
+                               rtol=1e-5, atol=1e-6)
 
 
 def test_gradnorm_last_shared_layer_of_the_real_networks(agents):
@@ -308,19 +333,18 @@ def test_distral_loss_options(agents, batch):
     plain, reg = distral.Parts(_config("distral"), OBS, ACT, TRAIN), distral.Parts(cfg, OBS, ACT, TRAIN)
     row = jax.tree.map(lambda x: x[0], agent.tasks)
     obs, key = batch.obs[0], jax.random.PRNGKey(3)
-    m0, s0 = plain.actor.apply(agent.central_params, obs)
-    mi, si = plain.actor.apply(row.actor_params, obs)
+    m0, s0 = plain.central_policy(agent.central_params, obs)
+    mi, si = plain.task_policy(row, obs)
     a_d = plain.alpha_distral
     assert a_d == 0.05    # walker_run_v0
-    np.testing.assert_allclose(plain.distill_loss_fn(agent.central_params, row.actor_params, obs),
+    np.testing.assert_allclose(plain.distill_loss_fn(agent.central_params, row, obs),
                                a_d * distral.gaussian_kl(m0, s0, mi, si).mean(), rtol=1e-5)
-    np.testing.assert_allclose(reg.distill_loss_fn(agent.central_params, row.actor_params, obs),
+    np.testing.assert_allclose(reg.distill_loss_fn(agent.central_params, row, obs),
                                a_d * distral.gaussian_kl(mi, si, m0, s0).mean(), rtol=1e-5)
     # The regularised actor loss adds α_d (log π_i − log π0) at the same sampled actions.
     loss_plain, log_prob = plain.actor_loss_fn(row.actor_params, row, agent.central_params, obs, key)
     loss_reg, _ = reg.actor_loss_fn(row.actor_params, row, agent.central_params, obs, key)
-    _, u, lp = distral._sample(key, mi, si)
+    _, u, lp = losses.tanh_gaussian_sample(key, mi, si)
     np.testing.assert_allclose(lp, log_prob, rtol=1e-6)
-    from hipjax import losses as losses_lib
-    lp0 = losses_lib.tanh_gaussian_log_prob(u, m0, s0)
+    lp0 = losses.tanh_gaussian_log_prob(u, m0, s0)
     np.testing.assert_allclose(loss_reg - loss_plain, a_d * jnp.mean(lp - lp0), rtol=1e-4, atol=1e-5)

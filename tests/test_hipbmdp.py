@@ -20,8 +20,8 @@ TRAIN = (1, 2, 5, 6)
 HELD_OUT = (0, 3, 4, 7)
 T = len(TRAIN)
 ALPHA = 1.0
-SMALL = {"sac.hidden": (32, 32), "hipbmdp.encoder_hidden": 32, "hipbmdp.model_hidden": 32,
-         "hipbmdp.latent_dim": 8, "hipbmdp.theta_dim": 8, "hipbmdp.psi_hidden": 16}
+SMALL = {"sac.hidden": (32, 32), "sac.encoder_hidden": (32,), "hipbmdp.model_hidden": 32,
+         "sac.latent_dim": 8, "hipbmdp.theta_dim": 8, "hipbmdp.psi_hidden": 16}
 
 
 # Every program here is compiled once; LLVM's optimisation level 0 roughly halves the CPU compile
@@ -37,7 +37,7 @@ def _parts(algo="hipbmdp", **overrides):
 
 
 def _model_params(agent):
-    return hipbmdp.Parts._model_params(agent.encoder_params, agent.psi_params, agent.dynamics_params,
+    return hipbmdp.Parts._model_params(agent.sac.encoder_params, agent.psi_params, agent.dynamics_params,
                                        agent.reward_params)
 
 
@@ -114,7 +114,7 @@ def compiled(parts, batch):
         k_init, k_dyn, k_warm, k_upd = jax.random.split(key, 4)
         agent = parts["alpha"].init(k_init)
         p = parts["nll"]
-        z, a = jnp.zeros((1, p.h.latent_dim)), jnp.zeros((1, ACT))
+        z, a = jnp.zeros((1, p.latent_dim)), jnp.zeros((1, ACT))
         nll_dynamics = p.dynamics.init(k_dyn, z, a, jnp.zeros((1, p.theta_dim)))
         warm = agent.replace(model_opt_state=_warm(agent.model_opt_state, k_warm))
         # Loop step 0 trains the actor and moves the targets.
@@ -184,12 +184,12 @@ def test_bisim_loss_same_latent_by_hand(parts, nll_model, batch):
 
     @_jit
     def both(mp):
-        z = p.encoder.apply(mp["encoder"], batch.obs)
+        z = p.encode(mp["encoder"], batch.obs)
         theta = p.theta(mp["psi"], batch.member)
         theta2 = p.theta(mp["psi"], p.partner_members(key, batch.member))
         m1, s1 = p.dynamics.apply(mp["dynamics"], z, batch.action, theta)
         m2, s2 = p.dynamics.apply(mp["dynamics"], z, batch.action, theta2)
-        return p.bisim_loss(mp, z, batch, theta, key), (m1, s1, m2, s2, theta, theta2)
+        return p.bisim_loss(mp, batch, key), (m1, s1, m2, s2, theta, theta2)
 
     got, parts_ = both(mp)
     m1, s1, m2, s2, th1, th2 = (np.asarray(x, np.float64).reshape(T * B, -1) for x in parts_)
@@ -206,14 +206,14 @@ def test_bisim_gradient_reaches_only_psi(parts, agent, nll_model, batch):
     models = {"alpha": _model_params(agent), "nll": nll_model, "own": _model_params(agent)}
 
     def weighted_bisim(mp, p):
-        z = p.encoder.apply(mp["encoder"], batch.obs)
+        z = p.encode(mp["encoder"], batch.obs)
         theta = p.theta(mp["psi"], batch.member)
-        return p.alpha_psi * p.bisim_loss(mp, z, batch, theta, jax.random.PRNGKey(3))
+        return p.alpha_psi * p.bisim_loss(mp, batch, jax.random.PRNGKey(3))
 
     def reference(psi, mp, p):
         """eq. 2 with T red: the W2 between T's predictions is a constant; ψ learns through ‖θ1 − θ2‖ only."""
         key = jax.random.PRNGKey(3)
-        z = p.encoder.apply(mp["encoder"], batch.obs)
+        z = p.encode(mp["encoder"], batch.obs)
         member2 = p.partner_members(key, batch.member)
         theta1, theta2 = p.theta(psi, batch.member), p.theta(psi, member2)
         const = jax.lax.stop_gradient
@@ -342,9 +342,10 @@ def test_deepmdp_has_no_psi_and_its_model_learns(parts):
         mp = _model_params(trained)
         fresh = {**mp, "dynamics": agent.dynamics_params, "reward": agent.reward_params}
         evaluate = lambda mp: p.model_losses(mp, batch, jax.random.PRNGKey(0))[1]
-        return agent, p.theta_table(agent), metrics, evaluate(mp), evaluate(fresh)
+        latents = (p.encode(agent.sac.encoder_params, batch.next_obs), p.encode(mp["encoder"], batch.next_obs))
+        return agent, p.theta_table(agent), metrics, evaluate(mp), evaluate(fresh), latents
 
-    agent, table, metrics, got, fresh = train(jax.random.PRNGKey(0))
+    agent, table, metrics, got, fresh, (z0, z1) = train(jax.random.PRNGKey(0))
     assert agent.psi_params == {} and table.shape == (8, 0)
     assert "bisim_loss" not in metrics
     for k, v in metrics.items():
@@ -355,6 +356,11 @@ def test_deepmdp_has_no_psi_and_its_model_learns(parts):
     # T and R learned, not only the encoder: the trained φ with the initial T and R is much worse.
     assert float(got["model_loss"]) < 0.5 * float(fresh["model_loss"])
     assert float(got["reward_loss"]) < 0.5 * float(fresh["reward_loss"])
+    # Not by collapse: a constant φ makes L_T → 0. The latents still spread over the batch as at
+    # the start, and T explains most of their spread (L_T is a per-dimension mean, as a variance).
+    spread0, spread1 = (np.asarray(z).reshape(-1, z.shape[-1]).var(0).mean() for z in (z0, z1))
+    assert spread1 > 0.5 * spread0
+    assert float(got["model_loss"]) < 0.5 * spread1
 
 
 # -- 7. own_states pairing ----------------------------------------------------------------------
@@ -383,9 +389,9 @@ def test_own_states_pairs_each_row_with_another_members_row(parts, agent, batch,
 
     @_jit
     def pairs(key):
-        z = p.encoder.apply(mp["encoder"], batch.obs)
+        z = p.encode(mp["encoder"], batch.obs)
         theta = p.theta(mp["psi"], batch.member)
-        loss = p.bisim_loss(mp, z, batch, theta, key)
+        loss = p.bisim_loss(mp, batch, key)
         own_mean = p.dynamics.apply(mp["dynamics"], z, batch.action, theta)[0]
         return loss, theta, own_mean, seen["theta"], seen["m"]
 
@@ -418,12 +424,12 @@ def test_gaussian_nll_by_hand():
     rng = np.random.default_rng(3)
     mean, target = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
     std = rng.uniform(0.1, 2.0, size=(5, 3))
-    want = np.sum(0.5 * ((target - mean) / std) ** 2 + np.log(std), axis=-1)
+    want = np.mean(0.5 * ((target - mean) / std) ** 2 + np.log(std), axis=-1)   # per-dimension mean
     got = losses.gaussian_nll(*(jnp.asarray(x, jnp.float32) for x in (mean, std, target)))
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5)
-    # It differs from the exact negative log-density only by the dropped 0.5·log 2π per dimension.
+    # 3 × it differs from the exact negative log-density only by the dropped 0.5·log 2π per dimension.
     exact = -np.sum(scipy.stats.norm.logpdf(target, mean, std), axis=-1)
-    np.testing.assert_allclose(want + 3 * 0.5 * np.log(2 * np.pi), exact, rtol=1e-10)
+    np.testing.assert_allclose(3 * want + 3 * 0.5 * np.log(2 * np.pi), exact, rtol=1e-10)
 
 
 def test_nll_model_learns_sigma_and_mse_model_has_unit_std(parts, agent, nll_model):
@@ -432,8 +438,8 @@ def test_nll_model_learns_sigma_and_mse_model_has_unit_std(parts, agent, nll_mod
     opt = p.model_opt
 
     def prediction(p, mp):
-        z = p.encoder.apply(mp["encoder"], batch.obs)
-        z_next = p.encoder.apply(mp["encoder"], batch.next_obs)
+        z = p.encode(mp["encoder"], batch.obs)
+        z_next = p.encode(mp["encoder"], batch.next_obs)
         return (*p.dynamics.apply(mp["dynamics"], z, batch.action, p.theta(mp["psi"], batch.member)), z_next)
 
     @_jit
@@ -452,11 +458,120 @@ def test_nll_model_learns_sigma_and_mse_model_has_unit_std(parts, agent, nll_mod
     assert np.all(np.asarray(mse_std) == 1.0)
     # model_loss of model_losses is the Gaussian NLL of the encoded next observation.
     mean, std, z_next = (np.asarray(x, np.float64) for x in (mean, std, z_next))
-    want = np.mean(np.sum(0.5 * ((z_next - mean) / std) ** 2 + np.log(std), axis=-1))
+    want = np.mean(0.5 * ((z_next - mean) / std) ** 2 + np.log(std))
     np.testing.assert_allclose(float(loss0), want, rtol=1e-4)
     assert np.all(std > 0) and np.std(std) > 1e-3 and not np.allclose(std, 1.0)
     # Adam on the model losses: σ moves (towards the residuals' scale) and the NLL falls.
     nll, std1 = np.asarray(nll), np.asarray(std1)
-    assert nll[-1] < nll[0] - 1.0
+    assert nll[-1] < nll[0] - 0.1
     assert np.mean(std1) < 0.8 * np.mean(std)
     assert np.std(std1) > 1e-4
+
+
+# -- 9. loss scales, the original's forms, and the variants -------------------------------------
+
+def test_transition_loss_is_a_per_dimension_mean_and_half_mse_is_half_of_it(parts, agent, batch):
+    mp = _model_params(agent)
+    p_half = _parts(**{"hipbmdp.alpha_psi": ALPHA, "hipbmdp.model_loss": "half_mse"})
+    p = parts["alpha"]
+    z, z_next = p.encode(mp["encoder"], batch.obs), p.encode(mp["encoder"], batch.next_obs)
+    theta = p.theta(mp["psi"], batch.member)
+    mean, _ = p.dynamics.apply(mp["dynamics"], z, batch.action, theta)
+    want = np.mean((np.asarray(mean, np.float64) - np.asarray(z_next)) ** 2)      # over samples and dims
+    got = float(p.fit_losses(mp, batch)[1]["model_loss"])
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    np.testing.assert_allclose(float(p_half.fit_losses(mp, batch)[1]["model_loss"]), 0.5 * want, rtol=1e-5)
+
+
+def test_batch_frobenius_bisim_against_per_sample():
+    """The original's (‖Θ−Θ'‖_F − ‖W‖)² is at most N × the per-sample MSE, equal when the θ
+    distances are proportional to the W2 distances."""
+    rng = np.random.default_rng(0)
+    t1, t2 = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    w2 = rng.uniform(0.1, 0.5, size=6)
+    f = lambda *x: float(losses.task_bisim_loss_batch_frobenius(*(jnp.asarray(v, jnp.float32) for v in x)))
+    per = lambda *x: float(losses.task_bisim_loss(*(jnp.asarray(v, jnp.float32) for v in x)))
+    d = np.linalg.norm(t1 - t2, axis=-1)
+    np.testing.assert_allclose(f(t1, t2, w2), (np.sqrt((d ** 2).sum()) - np.sqrt((w2 ** 2).sum())) ** 2, rtol=1e-5)
+    assert f(t1, t2, w2) <= 6 * per(t1, t2, w2)
+    np.testing.assert_allclose(f(t1, t2, 2.5 * d), 6 * per(t1, t2, 2.5 * d), rtol=1e-4)
+
+
+def test_alpha_psi_per_family_and_the_paper_preset():
+    expect = {"finger_spin_v0": 0.1, "finger_spin_v1": 0.1, "cheetah_run_v0": 0.1, "walker_run_v0": 1.0,
+              "walker_run_v1": 0.01, "walker_walk_v0": 0.01, "cartpole_swingup_v0": 0.01}
+    for name, value in expect.items():
+        for preset in ("cpu", "paper"):
+            config = hipjax.Config.preset(preset, algo="hipbmdp", **{"env.name": name})
+            assert hipbmdp.alpha_psi(config) == value, (name, preset)
+            assert hipbmdp.alpha_psi(hipjax.replace(config, algo="hipbmdp_nobisim")) == 0.0
+    assert hipbmdp.alpha_psi(hipjax.Config(algo="hipbmdp", hipbmdp=hipjax.HiPBMDPConfig(alpha_psi=0.3))) == 0.3
+
+
+def test_no_same_member_pair_reaches_the_bisimulation_loss_in_the_full_update(parts, agent, monkeypatch):
+    """Inside a whole update, every pair handed to L_bisim has two different training members'
+    θ (same_latent and own_states), over many keys."""
+    seen = []
+    real = losses.task_bisim_loss
+
+    def spy(theta1, theta2, w2):
+        # The pair leaves the (differentiated, jitted) update through a host callback.
+        jax.debug.callback(lambda a, b: seen.append((np.asarray(a), np.asarray(b))),
+                           jax.lax.stop_gradient(theta1), jax.lax.stop_gradient(theta2))
+        return real(theta1, theta2, w2)
+
+    monkeypatch.setattr(losses, "task_bisim_loss", spy)
+    batch = _make_batch(jax.random.PRNGKey(21))
+    table = np.asarray(parts["alpha"].theta(agent.psi_params, jnp.arange(8)))
+    for name in ("alpha", "own"):
+        p = parts[name]
+        run = _jit(lambda key: p.update(agent, batch, key, jnp.int32(0))[1]["bisim_loss"])
+        for key in jax.random.split(jax.random.PRNGKey(22), 8):
+            seen.clear()
+            jax.block_until_ready(run(key))
+            assert len(seen) == 1
+            th1, th2 = seen[0]
+            member_of = lambda th: np.argmin(((th[:, None, :] - table[None]) ** 2).sum(-1), axis=1)
+            m1, m2 = member_of(th1), member_of(th2)
+            assert set(m1) <= set(TRAIN) and set(m2) <= set(TRAIN)
+            assert np.all(m1 != m2), name
+
+
+def test_bisim_share_of_psi_gradient_and_freeze_psi(compiled, parts, batch):
+    """psi_grad_share_bisim is 0 without the term and in (0, 1) with it; freeze_psi keeps ψ."""
+    _, m_alpha = compiled["updated"]["alpha"]
+    _, m_zero = compiled["updated"]["zero"]
+    assert float(m_zero["psi_grad_share_bisim"]) == 0.0
+    assert 0.0 < float(m_alpha["psi_grad_share_bisim"]) < 1.0
+    frozen = _parts(algo="hipbmdp_nobisim", **{"hipbmdp.freeze_psi": True})
+    warm = compiled["warm"]
+    after, _ = _jit(lambda a: frozen.update(a, batch, jax.random.PRNGKey(3), jnp.int32(0)))(warm)
+    for x, y in zip(jax.tree.leaves(after.psi_params), jax.tree.leaves(warm.psi_params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert not np.array_equal(np.asarray(jax.tree.leaves(after.dynamics_params)[0]),
+                              np.asarray(jax.tree.leaves(warm.dynamics_params)[0]))
+
+
+def test_w2_at_the_policy_action(parts, agent, batch):
+    """w2_action="policy": W2 between T(z, π(z, θ1), θ1) and T(z, π(z, θ2), θ2) (eq. 3's π(s))."""
+    p = _parts(**{"hipbmdp.alpha_psi": ALPHA, "hipbmdp.w2_action": "policy"})
+    mp, key = _model_params(agent), jax.random.PRNGKey(7)
+
+    @_jit
+    def both(mp):
+        z = p.encode(mp["encoder"], batch.obs)
+        theta = p.theta(mp["psi"], batch.member)
+        theta2 = p.theta(mp["psi"], p.partner_members(key, batch.member))
+        a1 = jnp.tanh(hipbmdp.sac._networks(p.sac_cfg, ACT)[0].apply(
+            agent.sac.actor_params, jnp.concatenate([z, theta], -1))[0])
+        a2 = jnp.tanh(hipbmdp.sac._networks(p.sac_cfg, ACT)[0].apply(
+            agent.sac.actor_params, jnp.concatenate([z, theta2], -1))[0])
+        m1, _ = p.dynamics.apply(mp["dynamics"], z, a1, theta)
+        m2, _ = p.dynamics.apply(mp["dynamics"], z, a2, theta2)
+        d = jnp.linalg.norm((theta - theta2).reshape(-1, theta.shape[-1]), axis=-1)
+        want = jnp.mean((d - jnp.linalg.norm((m1 - m2).reshape(-1, m1.shape[-1]), axis=-1)) ** 2)
+        return p.bisim_loss(mp, batch, key, agent.sac), want, parts["alpha"].bisim_loss(mp, batch, key)
+
+    got, want, at_buffer = both(mp)
+    np.testing.assert_allclose(float(got), float(want), rtol=1e-4)
+    assert float(got) != float(at_buffer)

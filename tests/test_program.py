@@ -8,6 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import scipy.stats
+
+import envs
 import hipjax
 from hipjax import checkpoint, replay as replay_lib, trainer as train_lib
 from hipjax.types import Transition
@@ -43,8 +46,10 @@ def test_sampling_draws_only_each_members_own_filled_slots():
         assert len(np.unique(slots)) == 10                # every filled slot reachable
 
 
+# Trained on A, C, D (not the paper's split): B lies between trained values (interpolation),
+# E..H beyond them (extrapolation).
 TINY = hipjax.Config(
-    env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), steps=40, chunk_steps=20,
+    env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25, train_members=(0, 2, 3)), steps=40, chunk_steps=20,
     eval_every=20, checkpoint_every=20, warmup_steps=10, batch_size=8, replay_capacity=32, seeds=2,
     eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
 
@@ -87,16 +92,76 @@ def test_resume_reaches_the_same_state_as_an_uninterrupted_run(program, tmp_path
 def test_warmup_acts_randomly_and_does_not_update(program, tmp_path):
     result = hipjax.train(dataclasses.replace(TINY, out=str(tmp_path / "w")), progress=False, program=program)
     assert result.metrics[0]["updates"] == 10 and result.metrics[1]["updates"] == 20
+    # After the first chunk (no wrap yet), the warm-up's actions (slots 0..9: 2 seeds x 3 members
+    # x 10 steps) are uniform on [-1, 1]; the policy's that follow (a tanh-Gaussian with small σ
+    # at the start) are not.
+    first = hipjax.train(dataclasses.replace(TINY, steps=20, out=str(tmp_path / "w1")), progress=False,
+                         program=program)
+    actions = np.asarray(first.state.seeds.replay.data.action)
+    assert scipy.stats.kstest(actions[:, :, :TINY.warmup_steps].reshape(-1), "uniform", args=(-1, 2)).pvalue > 1e-3
+    assert scipy.stats.kstest(actions[:, :, TINY.warmup_steps:20].reshape(-1), "uniform", args=(-1, 2)).pvalue < 1e-3
+
+
+def test_split_labels_follow_the_members_trained(program, tmp_path):
+    """Held-out means not trained on: with train_members (A, C, D), B is an interpolation and
+    E..H are extrapolations, in eval.jsonl, eval.csv and the summary."""
+    assert train_lib.evaluation_split(program.family.values, (0, 2, 3)) == {
+        "train": (0, 2, 3), "interpolation": (1,), "extrapolation": (4, 5, 6, 7)}
+    assert train_lib.evaluation_split(program.family.values, (1, 2, 5, 6)) == dict(envs.PAPER_SPLIT)
+    run = str(tmp_path / "s")
+    result = hipjax.train(dataclasses.replace(TINY, steps=20, out=run), progress=False, program=program)
+    record = hipjax.logging.read(run, "eval")[-1]
+    assert record["members_by_split"] == {"train": [0, 2, 3], "interpolation": [1], "extrapolation": [4, 5, 6, 7]}
+    returns = np.asarray(record["returns"])                       # [S, 8]
+    for name, members in record["members_by_split"].items():
+        np.testing.assert_allclose(record["split"][name]["per_seed"], returns[:, members].mean(1), rtol=1e-6)
+    with open(os.path.join(run, "eval.csv")) as f:
+        header, row = f.readline().strip().split(","), f.readline().strip().split(",")
+    np.testing.assert_allclose(float(row[header.index("split/train/mean")]), returns[:, [0, 2, 3]].mean(), rtol=1e-5)
+    text = train_lib.summary_text(result)
+    assert "train (A,C,D)" in text and "interpolation (B)" in text and "extrapolation (E,F,G,H)" in text
+    assert "±" in text      # 2 seeds: standard errors are shown
+
+
+def test_per_task_updates_see_one_member_each_and_train_the_actor_on_each():
+    """update="per_task" (Algorithm 1): one update per training member on that member's rows
+    only, all at the loop step, so on an actor step the actor steps once per member."""
+    config = dataclasses.replace(TINY, update="per_task", seeds=1)
+    program = train_lib.build(config)
+    real = program.algo.update
+
+    def spy(agent, batch, key, step):
+        agent, metrics = real(agent, batch, key, step)
+        member = batch.member.reshape(-1)
+        return agent, dict(metrics, one_member=jnp.all(member == member[0]).astype(jnp.float32),
+                           member_code=(2 ** member[0]).astype(jnp.float32), rows=jnp.float32(member.size),
+                           actor_stepped=(metrics["actor_loss"] != 0).astype(jnp.float32))
+
+    program.algo = program.algo._replace(update=spy)
+    state = program.init(jax.random.PRNGKey(0))
+    seed = jax.tree.map(lambda x: x[0], state.seeds)
+    replay = seed.replay
+    for i in range(12):
+        member = jnp.asarray((0, 2, 3), jnp.int32)
+        replay = replay_lib.add(replay, _transition(3, float(i), member).replace(
+            obs=jnp.zeros((3, program.family.obs_size)), next_obs=jnp.zeros((3, program.family.obs_size)),
+            action=jnp.zeros((3, 1))))
+    metrics = jax.jit(lambda agent, replay, step: program._updates(agent, replay, jax.random.PRNGKey(1), step)[1])(
+        seed.agent, replay, jnp.int32(0))                       # loop step 0 is an actor step
+    # Means over the three per-member updates: each saw B rows of one member, every member once.
+    assert float(metrics["one_member"]) == 1.0 and float(metrics["rows"]) == TINY.batch_size
+    assert float(metrics["member_code"]) * 3 == pytest.approx(2 ** 0 + 2 ** 2 + 2 ** 3)
+    assert float(metrics["actor_stepped"]) == 1.0
 
 
 def test_checkpoint_of_another_state_layout_is_refused_and_kept(program, tmp_path):
     # Same config, another layout of the state (as an older hipjax's agent would have).
     run = str(tmp_path / "l")
     state = program.init(jax.random.PRNGKey(0))
-    other = state.replace(seeds=state.seeds.replace(episode_return=jnp.zeros((2, 5))))
+    other = state.replace(seeds=state.seeds.replace(episode_return=jnp.zeros((2, 5))))   # 3 members
     mgr = checkpoint.manager(run)
     checkpoint.save(mgr, other, TINY)
-    with pytest.raises(checkpoint.CheckpointMismatch, match=r"another layout.*\[2, 5\].*\[2, 4\]"):
+    with pytest.raises(checkpoint.CheckpointMismatch, match=r"another layout.*\[2, 5\].*\[2, 3\]"):
         checkpoint.restore(mgr, state, TINY)
     assert checkpoint.manager(run).latest_step() == 0
     restored = checkpoint.restore(mgr, other, TINY)

@@ -14,7 +14,8 @@ from hipjax.networks import MLP, TanhGaussianActor, TwinCritic
 
 OBS, ACT, T, B = 4, 2, 2, 8
 # Distinct periods so a swapped schedule fails: step 2 trains the actor only, step 3 moves the target only.
-CFG = SACConfig(hidden=(32, 32), actor_update_period=2, target_update_period=3)
+# The by-hand SAC tests read raw observations; the encoder is tested on its own below.
+CFG = SACConfig(hidden=(32, 32), actor_update_period=2, target_update_period=3, encoder="none")
 
 
 def _tree_equal(a, b):
@@ -238,3 +239,37 @@ def test_vmapped_update_matches_per_seed(init, update, batch, step):
     for i, seed in enumerate(seeds):
         single, _ = update(seed, batch, keys[i], step)
         jax.tree.map(lambda x, y: np.testing.assert_allclose(x[i], y, rtol=1e-5, atol=1e-6), batched, single)
+
+
+# -- the encoder φ every method has ------------------------------------------------------------
+
+ENC = SACConfig(hidden=(32, 32), actor_update_period=2, target_update_period=3, encoder_hidden=(16,), latent_dim=5)
+
+
+def test_encoder_trained_by_the_critic_only_and_its_target_by_polyak(batch):
+    agent = sac.init(jax.random.PRNGKey(0), OBS, ACT, ENC)
+    assert agent.encoder_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape == (OBS, 16)
+    assert agent.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == ENC.latent_dim
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
+    key = jax.random.PRNGKey(1)
+    # The actor's loss does not reach φ (the original's detach); the critic's does.
+    actor_of_encoder = lambda enc: sac.actor_loss_fn(agent.actor_params, agent, ENC, sac.actor_features(
+        agent.replace(encoder_params=enc), ENC, flat.obs), key)[0]
+    assert all(float(jnp.abs(g).max()) == 0 for g in jax.tree.leaves(jax.grad(actor_of_encoder)(agent.encoder_params)))
+    critic_of_encoder = lambda enc: sac.critic_loss_fn(agent.critic_params, agent, ENC, flat.obs, flat.action,
+                                                       flat.reward, flat.terminated, flat.next_obs, key,
+                                                       encoder_params=enc)[0]
+    assert all(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(jax.grad(critic_of_encoder)(agent.encoder_params)))
+    update = jax.jit(lambda a, step: sac.update(a, ENC, batch, key, jnp.int32(step)))
+    still, _ = update(agent, 2)                   # actor step, no target step
+    assert not _tree_equal(still.encoder_params, agent.encoder_params)
+    assert _tree_equal(still.target_encoder_params, agent.target_encoder_params)
+    moved, _ = update(agent, 3)                   # target step
+    expected = losses.polyak(agent.target_encoder_params, moved.encoder_params, ENC.encoder_tau)
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7),
+                 moved.target_encoder_params, expected)
+    # The target reads the target encoder: moving it changes the critic loss.
+    shifted = agent.replace(target_encoder_params=jax.tree.map(lambda x: x + 0.1, agent.target_encoder_params))
+    loss = lambda a: sac.critic_loss_fn(a.critic_params, a, ENC, flat.obs, flat.action, flat.reward,
+                                        flat.terminated, flat.next_obs, key)[0]
+    assert float(loss(shifted)) != float(loss(agent))

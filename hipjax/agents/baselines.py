@@ -1,11 +1,11 @@
-"""PCGrad and GradNorm baselines: the multi-task SAC of `agents.sac` (twin critics, tanh-Gaussian
-actor, one learned temperature) whose critic and actor gradients are per-task gradients
-combined by `hipjax.optim`.
+"""PCGrad and GradNorm baselines: the multi-task SAC of `agents.sac` (encoder φ, twin critics,
+tanh-Gaussian actor, one learned temperature) whose critic (with φ) and actor gradients are
+per-task gradients combined by `hipjax.optim`.
 
     pcgrad    each task's gradient projected against conflicting other tasks' (one random partner
               per update, the paper's variant; `baselines.pcgrad_mode="all"` for PCGrad's), mean
     gradnorm  gradient of (1/T) Σ_i w_i L_i; weights learned by GradNorm at the last shared layer
-              (the output layer of the actor, of both critic heads), clamped and renormalised
+              (the output layer of the actor, of both critic heads; not φ's), clamped and renormalised
 
 Like the SAC baseline (and mtrl's hipbmdp setup: no task encoder, no task info in actor or
 critic) the networks never see the member id. The batch must be task-stratified, [T, B] with
@@ -58,14 +58,15 @@ class Parts:
         return sac.act(agent.sac, self.cfg, obs, key, deterministic)
 
     # -- combining ------------------------------------------------------------------------------
-    def combine(self, per_task_grads, task_losses, weights, key):
-        """(gradient, new combiner state, metrics) from per-task gradients [T, ...]."""
+    def combine(self, per_task_grads, task_losses, weights, key, last_shared=lambda g: g):
+        """(gradient, new combiner state, metrics) from per-task gradients [T, ...];
+        GradNorm reads the last Dense layers of `last_shared(per_task_grads)`."""
         if self.kind == "pcgrad":
             grad, metrics = optim.pcgrad(per_task_grads, key, self.b.pcgrad_mode)
             return grad, weights, metrics
         grad = optim.gradnorm_combine(weights.weights, per_task_grads)
         weights, metrics = optim.gradnorm_step(
-            weights, task_losses, optim.last_dense_layers(per_task_grads), alpha=self.b.gradnorm_alpha,
+            weights, task_losses, optim.last_dense_layers(last_shared(per_task_grads)), alpha=self.b.gradnorm_alpha,
             lr=self.b.gradnorm_lr, min_weight=self.b.gradnorm_min_weight, reference=self.b.gradnorm_reference)
         return grad, weights, metrics
 
@@ -81,17 +82,20 @@ class Parts:
         k_critic, k_actor, k_comb_critic, k_comb_actor = jax.random.split(key, 4)
 
         def task_critic_loss(params, row, k):
-            return sac.critic_loss_fn(params, s, cfg, row.obs, row.action, row.reward, row.terminated,
-                                      row.next_obs, k)
+            critic_params, encoder_params = params
+            return sac.critic_loss_fn(critic_params, s, cfg, row.obs, row.action, row.reward, row.terminated,
+                                      row.next_obs, k, encoder_params=encoder_params)
 
+        # The encoder is shared by all tasks, so its gradient is combined with the critic's.
         (critic_losses, q_means), grads = jax.vmap(
             jax.value_and_grad(task_critic_loss, has_aux=True), in_axes=(None, 0, 0))(
-            s.critic_params, batch, jax.random.split(k_critic, t))
-        grad, critic_weights, critic_metrics = self.combine(grads, critic_losses, agent.critic_weights, k_comb_critic)
-        s = sac.apply_critic_grads(s, cfg, grad)
+            (s.critic_params, s.encoder_params), batch, jax.random.split(k_critic, t))
+        (g_critic, g_encoder), critic_weights, critic_metrics = self.combine(
+            grads, critic_losses, agent.critic_weights, k_comb_critic, last_shared=lambda g: g[0])
+        s = sac.apply_critic_grads(s, cfg, g_critic, g_encoder)
 
-        s, actor_weights, actor_metrics = self._actor_and_alpha_step(s, agent.actor_weights, batch.obs,
-                                                                     k_actor, k_comb_actor, step)
+        s, actor_weights, actor_metrics = self._actor_and_alpha_step(
+            s, agent.actor_weights, sac.actor_features(s, cfg, batch.obs), k_actor, k_comb_actor, step)
         s = sac.target_step(s, cfg, step)
         metrics = {"critic_loss": jnp.mean(critic_losses), "q_mean": jnp.mean(q_means),
                    "alpha": jnp.exp(s.log_alpha), **actor_metrics,
@@ -99,17 +103,17 @@ class Parts:
         agent = CombinedSACState(sac=s, critic_weights=critic_weights, actor_weights=actor_weights)
         return agent, jax.tree.map(lambda x: x.astype(jnp.float32), metrics)
 
-    def _actor_and_alpha_step(self, s: sac.SACState, weights, obs: jax.Array, key: jax.Array,
+    def _actor_and_alpha_step(self, s: sac.SACState, weights, features: jax.Array, key: jax.Array,
                               comb_key: jax.Array, step: jax.Array):
         """As `sac.actor_and_alpha_step`, with the actor gradient combined across tasks."""
         cfg = self.cfg
-        keys = jax.random.split(key, obs.shape[0])
+        keys = jax.random.split(key, features.shape[0])
 
         def learn(operand):
             s, weights = operand
             (losses, log_prob), grads = jax.vmap(
                 jax.value_and_grad(sac.actor_loss_fn, has_aux=True), in_axes=(None, None, None, 0, 0))(
-                s.actor_params, s, cfg, obs, keys)
+                s.actor_params, s, cfg, features, keys)
             grad, new_weights, comb_metrics = self.combine(grads, losses, weights, comb_key)
             log_prob = log_prob.reshape(-1)
             metrics = {**sac.actor_metrics(jnp.mean(losses), s.log_alpha, log_prob, -float(s.action_size)),

@@ -1,9 +1,12 @@
-"""Multi-task SAC (the paper's SAC baseline): twin critics, tanh-Gaussian actor, learned
-temperature. It never sees the member id; a [T, B] batch is just T·B transitions.
+"""Multi-task SAC (the paper's SAC baseline): an encoder φ, twin critics, tanh-Gaussian actor,
+learned temperature. It never sees the member id; a [T, B] batch is just T·B transitions.
 
-The loss and step helpers take feature vectors rather than observations, so an agent with an
-encoder (HiP-BMDP: features = [φ(o), stop_gradient(θ)]) reuses them and differentiates
-`critic_loss_fn` through its own features.
+The encoder is SAC-AE's structure, the one the paper's baselines share with HiP-BMDP: φ(o) is
+trained by the critic loss (its own Adam at the critic's rate), the actor reads φ(o) with the
+gradient stopped, the target critic reads a Polyak-averaged target φ (τ = `encoder_tau`).
+`encoder="none"` feeds raw observations instead. Agents built on these helpers (HiP-BMDP,
+PCGrad, GradNorm, Distral) get the same encoder; HiP-BMDP appends a `context` (its θ, with the
+gradient stopped) to φ(o).
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ import optax
 from flax import struct
 
 from hipjax import losses
+from hipjax.schedule import cond_or_zero_metrics, periodic
 from hipjax.config import SACConfig
-from hipjax.networks import TanhGaussianActor, TwinCritic
+from hipjax.networks import StateEncoder, TanhGaussianActor, TwinCritic
 from hipjax.types import Transition
 
 
@@ -31,6 +35,9 @@ class SACState:
     actor_opt_state: optax.OptState
     critic_opt_state: optax.OptState
     alpha_opt_state: optax.OptState
+    encoder_params: Any             # {} with encoder="none"
+    target_encoder_params: Any
+    encoder_opt_state: optax.OptState
     # Static: the actor's output width and the target entropy -action_size depend on it.
     action_size: int = struct.field(pytree_node=False)
 
@@ -45,46 +52,95 @@ def _optimizers(cfg: SACConfig):
             optax.adam(cfg.alpha_lr, b1=cfg.alpha_beta1))
 
 
-def init(key: jax.Array, obs_size: int, action_size: int, cfg: SACConfig) -> SACState:
-    """`obs_size` is the width of whatever features the networks read."""
+def _encoder_optimizer(cfg: SACConfig):
+    # The critic loss's step on φ, at the critic's rate (SAC-AE: φ is in the critic's optimiser).
+    return optax.adam(cfg.critic_lr)
+
+
+def encoder_module(cfg: SACConfig) -> StateEncoder:
+    return StateEncoder(cfg.encoder_hidden, cfg.latent_dim)
+
+
+def feature_size(cfg: SACConfig, obs_size: int) -> int:
+    """Width of φ(o): the latent, or the observation itself without an encoder."""
+    return obs_size if cfg.encoder == "none" else cfg.latent_dim
+
+
+def init_encoder(key: jax.Array, obs_size: int, cfg: SACConfig):
+    if cfg.encoder == "none":
+        return {}
+    return encoder_module(cfg).init(key, jnp.zeros((1, obs_size)))
+
+
+def encode(cfg: SACConfig, encoder_params, obs: jax.Array) -> jax.Array:
+    """φ(o) [..., F]."""
+    if cfg.encoder == "none":
+        return obs
+    return encoder_module(cfg).apply(encoder_params, obs)
+
+
+def features(cfg: SACConfig, encoder_params, obs: jax.Array, context: jax.Array | None = None) -> jax.Array:
+    """[φ(o), stop_gradient(context)]: what actor and critic read."""
+    z = encode(cfg, encoder_params, obs)
+    return z if context is None else jnp.concatenate([z, jax.lax.stop_gradient(context)], -1)
+
+
+def init(key: jax.Array, obs_size: int, action_size: int, cfg: SACConfig, context_size: int = 0) -> SACState:
+    """Networks for observations of width `obs_size`, plus `context_size` extra features."""
     actor, critic = _networks(cfg, action_size)
-    actor_key, critic_key = jax.random.split(key)
-    features, action = jnp.zeros((1, obs_size)), jnp.zeros((1, action_size))
-    actor_params = actor.init(actor_key, features)
-    critic_params = critic.init(critic_key, features, action)
+    actor_key, critic_key, encoder_key = jax.random.split(key, 3)
+    width = feature_size(cfg, obs_size) + context_size
+    feats, action = jnp.zeros((1, width)), jnp.zeros((1, action_size))
+    actor_params = actor.init(actor_key, feats)
+    critic_params = critic.init(critic_key, feats, action)
+    encoder_params = init_encoder(encoder_key, obs_size, cfg)
     log_alpha = jnp.log(jnp.float32(cfg.init_temperature))
     actor_opt, critic_opt, alpha_opt = _optimizers(cfg)
     return SACState(actor_params=actor_params, critic_params=critic_params,
                     target_critic_params=critic_params, log_alpha=log_alpha,
                     actor_opt_state=actor_opt.init(actor_params),
                     critic_opt_state=critic_opt.init(critic_params),
-                    alpha_opt_state=alpha_opt.init(log_alpha), action_size=action_size)
+                    alpha_opt_state=alpha_opt.init(log_alpha),
+                    encoder_params=encoder_params, target_encoder_params=encoder_params,
+                    encoder_opt_state=_encoder_optimizer(cfg).init(encoder_params), action_size=action_size)
 
 
-def act(agent: SACState, cfg: SACConfig, obs: jax.Array, key: jax.Array, deterministic: bool) -> jax.Array:
-    """Actions [..., A] in (-1, 1) for features [..., F]; `deterministic` is a Python bool."""
+def actor_features(agent: SACState, cfg: SACConfig, obs: jax.Array, context: jax.Array | None = None) -> jax.Array:
+    """What the actor reads: φ(o) of the online encoder with the gradient stopped (the original's
+    detach: the actor does not train the encoder)."""
+    return jax.lax.stop_gradient(features(cfg, agent.encoder_params, obs, context))
+
+
+def act(agent: SACState, cfg: SACConfig, obs: jax.Array, key: jax.Array, deterministic: bool,
+        context: jax.Array | None = None) -> jax.Array:
+    """Actions [..., A] in (-1, 1) for observations [..., O]; `deterministic` is a Python bool."""
     actor, _ = _networks(cfg, agent.action_size)
-    mean, log_std = actor.apply(agent.actor_params, obs)
+    mean, log_std = actor.apply(agent.actor_params, actor_features(agent, cfg, obs, context))
     if deterministic:
         return jnp.tanh(mean)
     return losses.tanh_gaussian_sample_and_log_prob(key, mean, log_std)[0]
 
 
-def critic_loss_fn(critic_params, agent: SACState, cfg: SACConfig, features: jax.Array, action: jax.Array,
-                   reward: jax.Array, terminated: jax.Array, next_features: jax.Array,
-                   key: jax.Array) -> tuple[jax.Array, jax.Array]:
+def critic_loss_fn(critic_params, agent: SACState, cfg: SACConfig, obs: jax.Array, action: jax.Array,
+                   reward: jax.Array, terminated: jax.Array, next_obs: jax.Array, key: jax.Array,
+                   encoder_params=None, context: jax.Array | None = None,
+                   next_context: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Sum of both critics' MSE to the soft Bellman target; returns (loss, mean Q).
-    features/next_features [N, F], action [N, A], reward/terminated [N]."""
-    chex.assert_rank([features, action, reward, terminated, next_features], [2, 2, 1, 1, 2])
-    chex.assert_equal_shape_prefix([features, action, reward, terminated, next_features], 1)
-    chex.assert_equal_shape([features, next_features])
+    obs/next_obs [N, O], action [N, A], reward/terminated [N], context [N, C] or None.
+    Differentiable in `critic_params` and `encoder_params` (default: the agent's); the target
+    reads the target critic on the target encoder's φ(o'), a' ~ π(·|φ(o')) of the online one."""
+    chex.assert_rank([obs, action, reward, terminated, next_obs], [2, 2, 1, 1, 2])
+    chex.assert_equal_shape_prefix([obs, action, reward, terminated, next_obs], 1)
+    chex.assert_equal_shape([obs, next_obs])
+    encoder_params = agent.encoder_params if encoder_params is None else encoder_params
     actor, critic = _networks(cfg, agent.action_size)
     next_action, next_log_prob = losses.tanh_gaussian_sample_and_log_prob(
-        key, *actor.apply(agent.actor_params, next_features))
+        key, *actor.apply(agent.actor_params, actor_features(agent, cfg, next_obs, next_context)))
+    next_features = jax.lax.stop_gradient(features(cfg, agent.target_encoder_params, next_obs, next_context))
     next_q1, next_q2 = critic.apply(agent.target_critic_params, next_features, next_action)
     target = jax.lax.stop_gradient(losses.soft_bellman_target(
         reward, terminated, next_q1, next_q2, next_log_prob, jnp.exp(agent.log_alpha), cfg.discount))
-    q1, q2 = critic.apply(critic_params, features, action)
+    q1, q2 = critic.apply(critic_params, features(cfg, encoder_params, obs, context), action)
     loss = jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2)
     return loss, 0.5 * jnp.mean(q1 + q2)
 
@@ -101,25 +157,11 @@ def actor_loss_fn(actor_params, agent: SACState, cfg: SACConfig, features: jax.A
 
 
 def alpha_loss_fn(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> jax.Array:
+    """mean(−log α · sg(log π + H̄)), H̄ = −|A|: its gradient in log α is −mean(log π + H̄), so α
+    rises while the entropy is below the target. SAC-AE/mtrl write mean(α · sg(−log π − H̄)),
+    whose gradient in log α is α times this one; under Adam the two differ only through how
+    that factor changes between steps. Here the log-α form (softlearning's)."""
     return jnp.mean(-log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
-
-
-def periodic(step: jax.Array, period: int) -> jax.Array:
-    """Whether loop step `step` is one of the periodic (actor, target) steps. `step` is the
-    program's loop step, shared by all seeds, so a `lax.cond` on this stays a real branch under
-    the seed vmap; a per-seed counter would be batched and make XLA run both branches."""
-    chex.assert_shape(step, ())
-    return step % period == 0
-
-
-def cond_or_zero_metrics(pred: jax.Array, fn: Callable[..., tuple[Any, dict]], operand, *args):
-    """`fn(operand, *args) -> (operand, metrics)` where `pred`; elsewhere the operand unchanged
-    and the metrics as zeros of the same structure, in one `lax.cond`."""
-    def skip(operand, *args):
-        shapes = jax.eval_shape(fn, operand, *args)[1]
-        return operand, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
-
-    return jax.lax.cond(pred, fn, skip, operand, *args)
 
 
 def on_actor_steps(step: jax.Array, cfg: SACConfig, learn: Callable[[Any], tuple[Any, dict]], operand):
@@ -134,10 +176,26 @@ def actor_metrics(actor_loss: jax.Array, log_alpha: jax.Array, log_prob: jax.Arr
             "actor_entropy": -jnp.mean(log_prob)}
 
 
-def apply_critic_grads(agent: SACState, cfg: SACConfig, grads) -> SACState:
+def apply_critic_grads(agent: SACState, cfg: SACConfig, grads, encoder_grads=None) -> SACState:
+    """One Adam step of the critic, and of the encoder where `encoder_grads` is given."""
     _, critic_opt, _ = _optimizers(cfg)
     updates, opt_state = critic_opt.update(grads, agent.critic_opt_state, agent.critic_params)
-    return agent.replace(critic_params=optax.apply_updates(agent.critic_params, updates), critic_opt_state=opt_state)
+    agent = agent.replace(critic_params=optax.apply_updates(agent.critic_params, updates), critic_opt_state=opt_state)
+    if encoder_grads is None:
+        return agent
+    updates, opt_state = _encoder_optimizer(cfg).update(encoder_grads, agent.encoder_opt_state, agent.encoder_params)
+    return agent.replace(encoder_params=optax.apply_updates(agent.encoder_params, updates), encoder_opt_state=opt_state)
+
+
+def critic_step(agent: SACState, cfg: SACConfig, obs, action, reward, terminated, next_obs, key,
+                context=None, next_context=None) -> tuple[SACState, jax.Array, jax.Array]:
+    """One critic (and encoder) step on flat [N, ...] data; returns (agent, loss, mean Q)."""
+    loss = lambda critic_params, encoder_params: critic_loss_fn(
+        critic_params, agent, cfg, obs, action, reward, terminated, next_obs, key,
+        encoder_params=encoder_params, context=context, next_context=next_context)
+    (critic_loss, q_mean), (g_critic, g_encoder) = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(
+        agent.critic_params, agent.encoder_params)
+    return apply_critic_grads(agent, cfg, g_critic, g_encoder), critic_loss, q_mean
 
 
 def apply_actor_and_alpha_grads(agent: SACState, cfg: SACConfig, actor_grads, log_prob: jax.Array) -> SACState:
@@ -163,11 +221,14 @@ def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array, k
 
 
 def target_step(agent: SACState, cfg: SACConfig, step: jax.Array) -> SACState:
-    """Polyak-average the target critic towards the critic on target steps."""
-    target = jax.lax.cond(periodic(step, cfg.target_update_period),
-                          lambda: losses.polyak(agent.target_critic_params, agent.critic_params, cfg.critic_tau),
-                          lambda: agent.target_critic_params)
-    return agent.replace(target_critic_params=target)
+    """Polyak-average the target critic (τ = critic_tau) and target encoder (τ = encoder_tau)
+    towards the online ones on target steps."""
+    def move(agent):
+        return agent.replace(
+            target_critic_params=losses.polyak(agent.target_critic_params, agent.critic_params, cfg.critic_tau),
+            target_encoder_params=losses.polyak(agent.target_encoder_params, agent.encoder_params, cfg.encoder_tau))
+
+    return jax.lax.cond(periodic(step, cfg.target_update_period), move, lambda agent: agent, agent)
 
 
 def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
@@ -179,13 +240,10 @@ def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
     chex.assert_tree_shape_prefix(batch, batch.reward.shape)
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
     critic_key, actor_key = jax.random.split(key)
-
-    (critic_loss, q_mean), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
-        agent.critic_params, agent, cfg, flat.obs, flat.action, flat.reward, flat.terminated,
-        flat.next_obs, critic_key)
-    agent = apply_critic_grads(agent, cfg, grads)
-
-    agent, actor_step_metrics = actor_and_alpha_step(agent, cfg, flat.obs, actor_key, step)
+    agent, critic_loss, q_mean = critic_step(agent, cfg, flat.obs, flat.action, flat.reward, flat.terminated,
+                                             flat.next_obs, critic_key)
+    agent, actor_step_metrics = actor_and_alpha_step(agent, cfg, actor_features(agent, cfg, flat.obs),
+                                                     actor_key, step)
     agent = target_step(agent, cfg, step)
     metrics = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(agent.log_alpha),
                **actor_step_metrics}
