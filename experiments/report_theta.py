@@ -49,14 +49,16 @@ def theta_correlations(theta_per_seed, values, members) -> list[float]:
 
 def main(root: str) -> None:
     import envs
+    import hipjax
+    from hipjax.agents import hipbmdp
 
     env = os.path.basename(os.path.normpath(root)).removeprefix("theta_")
     values = envs.families.get(env).values
     out = os.path.join("experiments", "results", f"theta_{env}")
     os.makedirs(out, exist_ok=True)
     lines = [f"# {env}: θ against the parameter, and the bisimulation term's share of ψ's gradient", "",
-             "| method | α_ψ | loop steps | seed | ρ(‖θ_i−θ_j‖, abs(v_i−v_j)) | bisim share, first → last chunk | bisim loss, last chunk |",
-             "|---|---|---|---|---|---|---|"]
+             "| method | α_ψ | loop steps | seed | ρ(‖θ_i−θ_j‖, abs(v_i−v_j)) | bisim share, first → last chunk | bisim loss, last chunk | train return |",
+             "|---|---|---|---|---|---|---|---|"]
     for algo in ALGOS:
         run = os.path.join(root, algo)
         if not os.path.exists(os.path.join(run, "eval.jsonl")):
@@ -64,14 +66,15 @@ def main(root: str) -> None:
         config = json.load(open(os.path.join(run, "config.json")))
         last = [json.loads(line) for line in open(os.path.join(run, "eval.jsonl"))][-1]
         chunks = [json.loads(line) for line in open(os.path.join(run, "metrics.jsonl"))]
-        per_seed = [c for c in chunks if c.get("per_seed", {}).get("psi_grad_share_bisim") is not None]
+        # Chunks with updates (warm-up chunks report no gradient: None).
+        per_seed = [c for c in chunks if None not in c.get("per_seed", {}).get("psi_grad_share_bisim", [None])]
         rho = theta_correlations(last["theta"], values, last["members_by_split"]["train"])
-        alpha = "0" if algo == "hipbmdp_nobisim" else (config["hipbmdp"]["alpha_psi"] or "family")
+        alpha = hipbmdp.alpha_psi(hipjax.Config.from_dict(config))
         for seed, r in enumerate(rho):
             first, final = per_seed[0]["per_seed"], per_seed[-1]["per_seed"]
             lines.append(f"| {algo} | {alpha} | {last['step']} | {seed} | {r:+.2f} | "
                          f"{first['psi_grad_share_bisim'][seed]:.3f} → {final['psi_grad_share_bisim'][seed]:.3f} | "
-                         f"{final['bisim_loss'][seed]:.4f} |")
+                         f"{final['bisim_loss'][seed]:.4f} | {last['split']['train']['per_seed'][seed]:.1f} |")
         dest = os.path.join(out, algo)
         os.makedirs(dest, exist_ok=True)
         for name in ("config.json", "eval.jsonl", "metrics.jsonl", "timings.json", "parameters.json"):

@@ -27,11 +27,12 @@ def learning_curves(run_dirs: list[str], out: str | None = None) -> list[str]:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(SPLITS), figsize=(4.2 * len(SPLITS), 3.4), sharey=True)
-    drawn = False
+    drawn, members = False, {}
     for run_dir in run_dirs:
         evals = runlog.read(run_dir, "eval")
         if not evals:
             continue
+        members.update(evals[-1].get("members_by_split", {}))
         steps = np.array([e["step"] for e in evals])
         for ax, split in zip(axes, SPLITS):
             if split not in evals[0]["split"]:
@@ -39,14 +40,17 @@ def learning_curves(run_dirs: list[str], out: str | None = None) -> list[str]:
             per_seed = np.array([e["split"][split]["per_seed"] for e in evals])  # [E, S]
             mean = per_seed.mean(1)
             se = per_seed.std(1, ddof=1) / np.sqrt(per_seed.shape[1]) if per_seed.shape[1] > 1 else 0 * mean
-            ax.plot(steps, mean, label=_label(run_dir))
+            # Points as well as lines: a run with one evaluation still shows.
+            ax.plot(steps, mean, marker="o", markersize=3, label=_label(run_dir))
             ax.fill_between(steps, mean - se, mean + se, alpha=0.25)
             drawn = True
     if not drawn:
         plt.close(fig)
         raise ValueError(f"no evaluations found in {', '.join(run_dirs)} (eval.jsonl is missing or empty)")
     for ax, split in zip(axes, SPLITS):
-        ax.set_title(split)
+        # Splits follow the members trained (held-out = not trained on); the title says which.
+        ids = members.get(split)
+        ax.set_title(f"{split} ({','.join('ABCDEFGH'[i] for i in ids)})" if ids else split)
         ax.set_xlabel("loop steps")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("evaluation return")
@@ -76,6 +80,8 @@ def model_error_curves(run_dirs: list[str], out: str | None = None) -> list[str]
     for run_dir, ev in runs:
         for row, horizon in enumerate(horizons):
             for col, split in enumerate(splits):
+                if split not in ev["model_error"][horizon]:
+                    continue
                 curve = np.array(ev["model_error"][horizon][split])       # [S, steps + 1]
                 mean = curve.mean(0)
                 se = curve.std(0, ddof=1) / np.sqrt(len(curve)) if len(curve) > 1 else 0 * mean

@@ -158,3 +158,47 @@ def test_task_encoder_evaluation_needs_episodes_as_long_as_the_unroll():
                                                                 "env.episode_length": 50})
     with pytest.raises(ValueError, match="unrolls the latent model 100 steps within one episode"):
         hipjax.trainer.build(config)
+
+
+def test_program_evaluation_of_hipbmdp_end_to_end():
+    """The compiled evaluation of a HiP-BMDP program: the zero-shot θ table it records is the
+    agent's, few-shot fitting moves every member's θ, and the model-error curves start at the
+    k-step error of the zero-shot θ on the member's own collected transitions; the record splits
+    them by the members trained."""
+    config = hipjax.replace(hipjax.Config(), algo="hipbmdp", seeds=1, eval_episodes=1, steps=10, chunk_steps=10,
+                            eval_every=10, checkpoint_every=10, warmup_steps=5, batch_size=4, replay_capacity=16,
+                            **{"env.name": "cartpole_swingup_v0", "sac.hidden": (16, 16), "sac.encoder_hidden": (16,),
+                               "sac.latent_dim": 8, "hipbmdp.theta_dim": 4, "hipbmdp.psi_hidden": 8,
+                               "hipbmdp.model_hidden": 16, "hipbmdp.fewshot_steps": 3})
+    program = hipjax.trainer.build(config)
+    parts, fam, h = program.algo.parts, program.family, config.hipbmdp
+    state = program.init(jax.random.PRNGKey(0))
+    agent = jax.tree.map(lambda x: x[0], state.seeds.agent)
+
+    def reference(seed_key):
+        key = jax.random.fold_in(seed_key, state.step)
+        _, k_collect, _ = jax.random.split(key, 3)
+        sample = lambda obs, member, k: program.algo.act(agent, obs, member, k, False)
+        data = evaluate.collect(fam, fam.model, sample, k_collect, h.fewshot_transitions + 100)
+        held = jax.tree.map(lambda x: x[h.fewshot_transitions:], data)
+        encode = lambda o: parts.encode(agent.sac.encoder_params, o)
+        return evaluate.k_step_error(parts, agent, parts.theta_table(agent), encode(held.obs), encode(held.next_obs),
+                                     held.action, 5, jnp.maximum(held.terminated, held.truncated))
+
+    options = {"xla_backend_optimization_level": 0}
+    out = jax.jit(program._evaluate, compiler_options=options)(state)
+    want = jax.jit(reference, compiler_options=options)(state.seeds.key[0])
+    np.testing.assert_allclose(np.asarray(out["theta"][0]), np.asarray(parts.theta_table(agent)), rtol=1e-6)
+    moved = np.abs(np.asarray(out["theta_fewshot"][0] - out["theta"][0])).max(-1)
+    assert np.all(moved > 0)
+    for k in (5, 100):
+        curve = np.asarray(out[f"model_error_k{k}"])
+        assert curve.shape == (1, h.fewshot_steps + 1, 8) and np.all(np.isfinite(curve)) and np.all(curve > 0)
+    np.testing.assert_allclose(np.asarray(out["model_error_k5"][0, 0]), np.asarray(want), rtol=1e-5)
+    assert out["fewshot_returns"].shape == (1, 8) and np.all(np.isfinite(np.asarray(out["fewshot_returns"])))
+    split = hipjax.trainer.evaluation_split(fam.values, program.train_members)
+    record = hipjax.trainer.evaluation_record(10, jax.device_get(out), split)
+    assert set(record["fewshot"]["split"]) == set(split) == set(record["model_error"]["k100"])
+    np.testing.assert_allclose(record["model_error"]["k5"]["interpolation"][0],
+                               np.asarray(out["model_error_k5"][0])[:, list(split["interpolation"])].mean(-1), rtol=1e-6)
+    assert np.asarray(record["theta"]).shape == (1, 8, h.theta_dim)

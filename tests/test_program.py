@@ -1,6 +1,7 @@
 """The compiled program, replay and host loop on a tiny cartpole config (compiled once)."""
 
 import dataclasses
+import json
 import os
 
 import jax
@@ -118,7 +119,16 @@ def test_split_labels_follow_the_members_trained(program, tmp_path):
     with open(os.path.join(run, "eval.csv")) as f:
         header, row = f.readline().strip().split(","), f.readline().strip().split(",")
     np.testing.assert_allclose(float(row[header.index("split/train/mean")]), returns[:, [0, 2, 3]].mean(), rtol=1e-5)
+    # Parameters by hand (cartpole: 5 observations, 1 action; encoder 5 -> 256 -> 50 + LayerNorm,
+    # actor 50 -> 16 -> 16 -> 2, two critic heads 51 -> 16 -> 16 -> 1).
+    encoder = (5 * 256 + 256) + (256 * 50 + 50) + 2 * 50
+    actor = (50 * 16 + 16) + (16 * 16 + 16) + (16 * 2 + 2)
+    critic = 2 * ((51 * 16 + 16) + (16 * 16 + 16) + (16 + 1))
+    assert result.parameters == {"total": encoder + actor + critic, "by_part": {
+        "actor_params": actor, "critic_params": critic, "encoder_params": encoder}}
+    assert json.load(open(os.path.join(run, "parameters.json"))) == result.parameters
     text = train_lib.summary_text(result)
+    assert f"{encoder + actor + critic:,} parameters" in text
     assert "train (A,C,D)" in text and "interpolation (B)" in text and "extrapolation (E,F,G,H)" in text
     assert "±" in text      # 2 seeds: standard errors are shown
 
