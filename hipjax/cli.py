@@ -92,7 +92,7 @@ def main(argv=None) -> int:
             parser.error(str(err))
         try:
             result = train_lib.train(config, resume=args.resume, progress=not args.quiet)
-        except (train_lib.TrainingDiverged, FileExistsError, ValueError) as err:
+        except (train_lib.TrainingDiverged, FileExistsError, FileNotFoundError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 1
         except KeyboardInterrupt:

@@ -7,6 +7,7 @@ import datetime
 import json
 import os
 import signal
+import sys
 import threading
 import time
 from typing import Any
@@ -35,17 +36,33 @@ class Result:
     parameters: dict          # parameter_count of the agent
 
 
-def _sigterm_as_interrupt():
-    """A batch system's SIGTERM saves like Ctrl-C. (A job started with `&` from a script ignores
-    SIGINT, so there only SIGTERM reaches it.) Returns the previous handler, or None off the
-    main thread where handlers cannot be set."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
+class _StopRequest:
+    """SIGINT (Ctrl-C) and SIGTERM ask the loop to stop after the chunk in flight, which is then
+    logged and saved: a signal that raised inside the chunk's call would find its input donated
+    and its output not yet returned. A second signal stops at once. (A job started with `&` from
+    a script ignores SIGINT, so there only SIGTERM reaches it.) Off the main thread, where
+    handlers cannot be set, Ctrl-C raises as usual."""
 
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
+    def __init__(self):
+        self.signal = None
+        self.previous = {}
 
-    return signal.signal(signal.SIGTERM, interrupt)
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.signal is not None:
+            raise KeyboardInterrupt(f"signal {signum} (second)")
+        self.signal = signum
+        print(f"\nsignal {signum}: stopping after the current chunk (again to stop at once)", file=sys.stderr)
+
+    def __exit__(self, *exc):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+        return False
 
 
 def split_returns(returns: np.ndarray, split: dict) -> dict:
@@ -93,6 +110,18 @@ def evaluation_record(step: int, out: dict, split: dict) -> dict:
     return ev
 
 
+def schedule_warnings(config: Config) -> list[str]:
+    """What a run's schedule will silently not do, said before any work."""
+    out = []
+    if config.steps <= config.warmup_steps:
+        out.append(f"steps ({config.steps}) <= warmup_steps ({config.warmup_steps}): this run acts randomly "
+                   "throughout and does no update; raise --steps or lower --warmup_steps")
+    if config.eval_every > config.steps:
+        out.append(f"eval_every ({config.eval_every}) > steps ({config.steps}): the only evaluation is the "
+                   "one at the end")
+    return out
+
+
 def default_run_dir(config: Config) -> str:
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     return os.path.join("runs", f"{config.env.name}-{config.algo}-{stamp}")
@@ -113,13 +142,27 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                          f"got {config.steps}")
     run_dir = config.out or default_run_dir(config)
     config = dataclasses.replace(config, out=run_dir)
+    if os.path.exists(run_dir) and not os.path.isdir(run_dir):
+        raise FileExistsError(f"--out {run_dir} is a file, not a run directory; choose another --out")
+    holds_run = os.path.exists(os.path.join(run_dir, "config.json"))
+    if resume and not os.path.isdir(os.path.join(run_dir, "checkpoints")):
+        raise FileNotFoundError(f"--resume: {run_dir} holds no checkpoint to continue; drop --resume to start "
+                                "a new run there, or point --out at the run to continue")
+    used = FileExistsError(f"{run_dir} already holds a run; pass resume=True (--resume) to continue it, or "
+                           "choose another --out (two runs in one directory would mix their records)")
+    if not resume and holds_run:
+        raise used
     os.makedirs(run_dir, exist_ok=True)
     mgr = checkpoint.manager(run_dir)
-    if mgr.latest_step() is not None and not resume:
-        raise FileExistsError(f"{run_dir} already holds checkpoints; pass resume=True (--resume) to continue "
-                              "it, or choose another --out")
-    if resume and mgr.latest_step() is not None:
+    if resume and mgr.latest_step() is None:
+        raise FileNotFoundError(f"--resume: {run_dir}/checkpoints holds no checkpoint to continue; drop --resume "
+                                "to start a new run there")
+    if not resume and mgr.latest_step() is not None:
+        raise used
+    if resume:
         checkpoint.check_compatible(checkpoint.saved_config(mgr), config)  # before any compile
+    for warning in schedule_warnings(config):
+        print(f"warning: {warning}", file=sys.stderr)
 
     if program is not None:
         checkpoint.check_compatible(program.config, config)
@@ -150,8 +193,9 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     bar = runlog.Progress(config.steps, step, transitions_per_step) if progress else None
     metrics_log, evals = [], []
     train_time = eval_time = 0.0
-    previous_sigterm = _sigterm_as_interrupt()
+    stop = _StopRequest()
     try:
+        stop.__enter__()
         while step < config.steps:
             t0 = time.perf_counter()
             state, summary = chunk(state)
@@ -184,18 +228,21 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                 checkpoint.save(mgr, state, config)
             if bar is not None:
                 bar.update(step, **{f"R_{k[:5]}": f"{v:.0f}" for k, v in record.get("eval", {}).items()})
+            if stop.signal is not None:
+                if mgr.latest_step() != step:
+                    checkpoint.save(mgr, state, config)
+                print(f"interrupted: saved the state at loop step {step} to {run_dir}/checkpoints (its metrics "
+                      "are logged); continue with --resume", file=sys.stderr)
+                raise KeyboardInterrupt(f"signal {stop.signal}")
     except KeyboardInterrupt:
-        # `state` is the newest dispatched chunk's result (the inputs were donated to it).
-        jax.block_until_ready(state)
-        if all(np.all(np.isfinite(x)) for x in jax.tree.leaves(jax.device_get(state.seeds.agent))
-               if np.asarray(x).dtype.kind == "f"):
-            checkpoint.save(mgr, state, config)
-            print(f"\ninterrupted: saved the state at loop step {int(state.step)} to {run_dir}/checkpoints; "
-                  "continue with --resume")
+        # A second signal, or Ctrl-C off the main thread: the state may be a donated buffer.
+        if stop.signal is None or "second" in str(sys.exc_info()[1]):
+            latest = mgr.latest_step()
+            print(f"\ninterrupted inside a chunk: nothing new saved; the last checkpoint "
+                  f"({'loop step ' + str(latest) if latest is not None else 'none'}) is kept", file=sys.stderr)
         raise
     finally:
-        if previous_sigterm is not None:
-            signal.signal(signal.SIGTERM, previous_sigterm)
+        stop.__exit__()
         if bar is not None:
             bar.close()
     timings.update(train_s=train_time, eval_s=eval_time)

@@ -242,3 +242,44 @@ def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tm
     resumed = hipjax.train(dataclasses.replace(long, steps=saved + 20), resume=True, progress=False,
                            program=program)
     assert int(resumed.state.step) == saved + 20
+
+
+def test_warmup_burst_does_warmup_steps_updates_when_warmup_ends():
+    """The original's schedule: at loop step warmup_steps, warmup_steps updates at once, then one
+    per loop step. A counter beside the real SAC agent counts the updates the program makes."""
+    config = dataclasses.replace(TINY, seeds=1, warmup_burst=True)
+    program = train_lib.build(config)
+    real = program.algo
+    program.algo = real._replace(
+        init=lambda key: {"agent": real.init(key), "updates": jnp.zeros((), jnp.int32)},
+        act=lambda agent, *args: real.act(agent["agent"], *args),
+        update=lambda agent, batch, key, step: (
+            lambda out: ({"agent": out[0], "updates": agent["updates"] + 1}, out[1]))(
+            real.update(agent["agent"], batch, key, step)))
+    state, _ = jax.jit(program._train_chunk)(jax.jit(program._init)(jax.random.PRNGKey(0)))
+    # Loop steps 10..19 update: 10 at step 10 (the burst), then one at each of 11..19.
+    assert int(state.seeds.agent["updates"][0]) == TINY.warmup_steps + (TINY.chunk_steps - TINY.warmup_steps - 1)
+
+
+def test_resume_without_a_checkpoint_and_out_on_a_used_directory_are_refused(tmp_path):
+    """Neither compiles nor writes: the checks come before any work."""
+    empty = tmp_path / "empty"
+    with pytest.raises(FileNotFoundError, match="holds no checkpoint to continue"):
+        hipjax.train(dataclasses.replace(TINY, out=str(empty)), resume=True, progress=False)
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "config.json").write_text(TINY.to_json())
+    with pytest.raises(FileExistsError, match="already holds a run.*--resume"):
+        hipjax.train(dataclasses.replace(TINY, out=str(used)), progress=False)
+    assert sorted(os.listdir(used)) == ["config.json"]
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    with pytest.raises(FileExistsError, match="is a file"):
+        hipjax.train(dataclasses.replace(TINY, out=str(a_file)), progress=False)
+
+
+def test_runs_that_would_not_update_or_evaluate_are_warned_about():
+    assert train_lib.schedule_warnings(TINY) == []
+    quiet = train_lib.schedule_warnings(dataclasses.replace(TINY, steps=20, warmup_steps=20, eval_every=40,
+                                                            checkpoint_every=20))
+    assert len(quiet) == 2 and "does no update" in quiet[0] and "only evaluation is the one at the end" in quiet[1]
