@@ -26,5 +26,8 @@ test: install
 train: install
 	$(PY) -m hipjax train $(TRAIN_ARGS)
 
+# Brax's SAC reads raw observations: for ALGO=sac the bench compares equal work, without our encoder φ.
+BENCH_ARGS ?= $(if $(filter sac,$(ALGO)),--sac.encoder none)
+
 bench: install
-	$(PY) -m hipjax bench --env $(ENV) --algo $(ALGO)
+	$(PY) -m hipjax bench --env $(ENV) --algo $(ALGO) $(BENCH_ARGS)
