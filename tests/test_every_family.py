@@ -5,7 +5,6 @@ the tens of seconds of a compile); the numbers are checked by the other tests.""
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import envs
