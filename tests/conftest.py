@@ -1,6 +1,9 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# LLVM's optimisation level 0 roughly halves every CPU compile, and compiles are most of this
+# suite's time. No test times anything, and every comparison is between programs compiled alike.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 import jax
 import jax.numpy as jnp
