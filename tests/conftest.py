@@ -7,6 +7,7 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_opt
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 from hipjax.types import Transition
 
@@ -23,12 +24,11 @@ def random_batch(key, members, batch: int, obs_size: int, action_size: int) -> T
                       member=jnp.broadcast_to(jnp.asarray(members, jnp.int32)[:, None], (t, batch)))
 
 
+@pytest.hookimpl(tryfirst=True)   # before xdist's own hook reads the groups
 def pytest_collection_modifyitems(config, items):
     """xdist groups (`--dist loadgroup`): a module's tests stay on one worker, so its module
     fixtures compile once, except the breadth test, whose families (the suite's longest file)
     are spread over the workers one family at a time."""
-    import pytest
-
     for item in items:
         group = item.module.__name__
         if group == "test_every_family":
