@@ -62,12 +62,11 @@ def main(root: str) -> None:
         # Gradient steps of the critic: one per update, and one per member under per_task.
         per_update = len(last.get("members_by_split", {}).get("train", [])) if config["update"] == "per_task" else 1
         steps = int(sum(c.get("updates", 0) for c in chunks) * config.get("updates_per_step", 1) * per_update)
-        split_of = last["members_by_split"] if "members_by_split" in last else {}
         lines.append(f"| {algo} | {params} | {last['step']} | {steps:,} | "
                      + " | ".join(fmt(last["split"].get(s)) for s in SPLITS)
                      + f" | {fmt(few.get('interpolation'))} | {fmt(few.get('extrapolation'))}"
                      + f" | {wall.get(algo, '?')} s |")
-        labels = {s: members(last, s) for s in SPLITS} if split_of else None
+        labels = {s: members(last, s) for s in SPLITS} if "members_by_split" in last else None
         for k, per_split in sorted(last.get("model_error", {}).items(), key=lambda kv: int(kv[0][1:])):
             cells = []
             for s in ("interpolation", "extrapolation"):

@@ -44,7 +44,8 @@ class _StopRequest:
     handlers cannot be set, Ctrl-C raises as usual."""
 
     def __init__(self):
-        self.signal = None
+        self.signal = None      # the first signal received
+        self.saved = False      # the loop stopped on it and saved
         self.previous = {}
 
     def __enter__(self):
@@ -233,10 +234,11 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                     checkpoint.save(mgr, state, config)
                 print(f"interrupted: saved the state at loop step {step} to {run_dir}/checkpoints (its metrics "
                       "are logged); continue with --resume", file=sys.stderr)
+                stop.saved = True
                 raise KeyboardInterrupt(f"signal {stop.signal}")
     except KeyboardInterrupt:
         # A second signal, or Ctrl-C off the main thread: the state may be a donated buffer.
-        if stop.signal is None or "second" in str(sys.exc_info()[1]):
+        if not stop.saved:
             latest = mgr.latest_step()
             print(f"\ninterrupted inside a chunk: nothing new saved; the last checkpoint "
                   f"({'loop step ' + str(latest) if latest is not None else 'none'}) is kept", file=sys.stderr)

@@ -185,9 +185,8 @@ def test_program_evaluation_of_hipbmdp_end_to_end():
         return evaluate.k_step_error(parts, agent, parts.theta_table(agent), encode(held.obs), encode(held.next_obs),
                                      held.action, 5, jnp.maximum(held.terminated, held.truncated))
 
-    options = {"xla_backend_optimization_level": 0}
-    out = jax.jit(program._evaluate, compiler_options=options)(state)
-    want = jax.jit(reference, compiler_options=options)(state.seeds.key[0])
+    out = jax.jit(program._evaluate)(state)          # conftest compiles everything at level 0
+    want = jax.jit(reference)(state.seeds.key[0])
     np.testing.assert_allclose(np.asarray(out["theta"][0]), np.asarray(parts.theta_table(agent)), rtol=1e-6)
     moved = np.abs(np.asarray(out["theta_fewshot"][0] - out["theta"][0])).max(-1)
     assert np.all(moved > 0)

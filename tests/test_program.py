@@ -47,9 +47,6 @@ def test_sampling_draws_only_each_members_own_filled_slots():
         assert len(np.unique(slots)) == 10                # every filled slot reachable
 
 
-# LLVM's optimisation level 0 roughly halves a CPU compile; for tests that count, not time.
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
-
 # Trained on A, C, D (not the paper's split): B lies between trained values (interpolation),
 # E..H beyond them (extrapolation).
 TINY = hipjax.Config(
@@ -159,8 +156,8 @@ def test_per_task_updates_see_one_member_each_and_train_the_actor_on_each():
         replay = replay_lib.add(replay, _transition(3, float(i), member).replace(
             obs=jnp.zeros((3, program.family.obs_size)), next_obs=jnp.zeros((3, program.family.obs_size)),
             action=jnp.zeros((3, 1))))
-    metrics = jax.jit(lambda agent, replay, step: program._updates(agent, replay, jax.random.PRNGKey(1), step)[1],
-                      compiler_options=FAST_COMPILE)(seed.agent, replay, jnp.int32(0))   # step 0: an actor step
+    metrics = jax.jit(lambda agent, replay, step: program._updates(agent, replay, jax.random.PRNGKey(1), step)[1])(
+        seed.agent, replay, jnp.int32(0))                       # loop step 0 is an actor step
     # Means over the three per-member updates: each saw B rows of one member, every member once.
     assert float(metrics["one_member"]) == 1.0 and float(metrics["rows"]) == TINY.batch_size
     assert float(metrics["member_code"]) * 3 == pytest.approx(2 ** 0 + 2 ** 2 + 2 ** 3)
@@ -259,7 +256,7 @@ def test_warmup_burst_does_warmup_steps_updates_when_warmup_ends():
         update=lambda agent, batch, key, step: (
             lambda out: ({"agent": out[0], "updates": agent["updates"] + 1}, out[1]))(
             real.update(agent["agent"], batch, key, step)))
-    state, _ = jax.jit(program._train_chunk, compiler_options=FAST_COMPILE)(jax.jit(program._init)(jax.random.PRNGKey(0)))
+    state, _ = jax.jit(program._train_chunk)(jax.jit(program._init)(jax.random.PRNGKey(0)))
     # Loop steps 10..19 update: 10 at step 10 (the burst), then one at each of 11..19.
     assert int(state.seeds.agent["updates"][0]) == TINY.warmup_steps + (TINY.chunk_steps - TINY.warmup_steps - 1)
 
