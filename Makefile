@@ -11,23 +11,29 @@ export MUJOCO_GL ?= egl
 
 TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT))
 
-.PHONY: install test train bench plot
+.PHONY: install test train bench
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 
-install: $(PY)
-	$(PY) -m pip install -q -e ".[test,bench]"
+# The editable install sees code changes; it is redone only when pyproject.toml (the pins) changes.
+INSTALLED := $(VENV)/.installed
 
-test: install
+$(INSTALLED): pyproject.toml | $(PY)
+	$(PY) -m pip install -q -e ".[test,bench]"
+	touch $@
+
+install: $(INSTALLED)
+
+test: $(INSTALLED)
 	$(PY) -m pytest
 
-train: install
+train: $(INSTALLED)
 	$(PY) -m hipjax train $(TRAIN_ARGS)
 
 # Brax's SAC reads raw observations: for ALGO=sac the bench compares equal work, without our encoder φ.
 BENCH_ARGS ?= $(if $(filter sac,$(ALGO)),--sac.encoder none)
 
-bench: install
+bench: $(INSTALLED)
 	$(PY) -m hipjax bench --env $(ENV) --algo $(ALGO) $(BENCH_ARGS)

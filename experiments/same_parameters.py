@@ -1,42 +1,85 @@
-"""Whether two checkouts train the same algorithm: a tiny cartpole program (2 seeds, warm-up 6,
-two 20-step chunks), its actor and critic parameters pickled, then compared.
+"""Bit-identical check across a refactoring: for every algorithm, a tiny program's parameters
+after one training chunk, and its evaluation's outputs, hashed (SHA-256 of every leaf's bytes).
 
-    (cd OLD_CHECKOUT && python /path/to/experiments/same_parameters.py run sac /tmp/old.pkl)
-    python experiments/same_parameters.py run sac /tmp/new.pkl
-    python experiments/same_parameters.py compare /tmp/old.pkl /tmp/new.pkl   # max |difference|
+    python experiments/same_parameters.py --write experiments/results/same_parameters.json   # before
+    python experiments/same_parameters.py --check experiments/results/same_parameters.json   # after
 
-Run from each checkout's root (it imports that checkout's hipjax). Used for the refactors of
-issue 6 (experiments/results/README.md, Benchmark, profile item 1)."""
+Every compile runs at XLA's backend optimisation level 0 (fast to compile; the comparison is
+between programs compiled alike). --check exits 1 and names each algorithm whose hashes differ.
+"""
 
-import pickle
-import sys
+from __future__ import annotations
 
-import jax
-import numpy as np
+import os
+
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
+import argparse       # noqa: E402
+import hashlib        # noqa: E402
+import json           # noqa: E402
+import subprocess     # noqa: E402
+import sys            # noqa: E402
+
+import jax            # noqa: E402
+import numpy as np    # noqa: E402
+
+import hipjax         # noqa: E402
+from hipjax import trainer  # noqa: E402
+from hipjax.config import ALGOS  # noqa: E402
 
 
-def run(algo: str, out: str) -> None:
-    import hipjax
-    from hipjax import trainer
+def tiny(algo: str) -> hipjax.Config:
+    """Small enough to compile in seconds, long enough that every update path runs: warm-up
+    ends inside the chunk, the actor and targets step, episodes of 100 fit the 100-step unroll."""
+    return hipjax.Config(
+        env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=100), algo=algo, steps=30,
+        chunk_steps=30, eval_every=30, checkpoint_every=30, warmup_steps=10, batch_size=8, replay_capacity=64,
+        seeds=2, eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16), encoder_hidden=(16,), latent_dim=8),
+        hipbmdp=hipjax.HiPBMDPConfig(theta_dim=4, psi_hidden=8, model_hidden=16, fewshot_transitions=100,
+                                     fewshot_steps=3))
 
-    cfg = hipjax.Config(algo=algo, env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25),
-                        batch_size=8, replay_capacity=64, warmup_steps=6, eval_episodes=1, chunk_steps=20,
-                        steps=40, seeds=2, sac=hipjax.SACConfig(hidden=(16, 16)))
-    program = trainer.build(cfg)
+
+def digest(tree) -> str:
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(jax.device_get(tree)):
+        leaf = np.ascontiguousarray(leaf)
+        h.update(str((leaf.shape, leaf.dtype)).encode())
+        h.update(leaf.tobytes())
+    return h.hexdigest()
+
+
+def hashes(algo: str) -> dict:
+    program = trainer.build(tiny(algo))
     state = program.init(jax.random.PRNGKey(0))
-    for _ in range(2):
-        state, _ = program.train_chunk(state)
-    agent = state.seeds.agent
-    sac_like = agent.tasks if hasattr(agent, "tasks") else getattr(agent, "sac", agent)
-    with open(out, "wb") as f:
-        pickle.dump(jax.device_get({"actor": sac_like.actor_params, "critic": sac_like.critic_params}), f)
+    chunk, evaluate, _ = program.compiled(state)
+    state, _ = chunk(state)
+    return {"agent": digest(state.seeds.agent), "replay": digest(state.seeds.replay),
+            "evaluation": digest(evaluate(state))}
 
 
-def compare(a: str, b: str) -> None:
-    with open(a, "rb") as fa, open(b, "rb") as fb:
-        x, y = pickle.load(fa), pickle.load(fb)
-    print(max(jax.tree.leaves(jax.tree.map(lambda p, q: float(np.max(np.abs(p - q))), x, y))))
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    mode = parser.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--write", metavar="JSON")
+    mode.add_argument("--check", metavar="JSON")
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    args = parser.parse_args(argv)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    now = {}
+    for algo in args.algos:
+        now[algo] = hashes(algo)
+        print(algo, now[algo], flush=True)
+    if args.write:
+        with open(args.write, "w") as f:
+            json.dump({"commit": commit, "jax": jax.__version__, "hashes": now}, f, indent=2)
+        return 0
+    with open(args.check) as f:
+        saved = json.load(f)
+    differ = [f"{algo}.{part}" for algo in now for part in now[algo] if saved["hashes"][algo][part] != now[algo][part]]
+    print(f"against {args.check} (commit {saved['commit']}): "
+          + ("identical" if not differ else "DIFFERENT: " + ", ".join(differ)))
+    return 1 if differ else 0
 
 
 if __name__ == "__main__":
-    {"run": run, "compare": compare}[sys.argv[1]](*sys.argv[2:])
+    sys.exit(main())

@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hipjax import config as config_lib
-from hipjax.config import Config
+from hipjax.config import Config, ConfigError
 from hipjax.program import Program
 from hipjax.types import Transition
 
@@ -121,7 +121,7 @@ def bench_config(config: Config, steps: int | None = None) -> Config:
     """The config the bench builds: chunk_steps = K, one seed, warm-up inside the first chunk."""
     k = int(steps or config.chunk_steps)
     if k < 1:
-        raise ValueError(f"--steps must be >= 1, got {k}")
+        raise ConfigError(f"--steps must be >= 1, got {k}")
     warmup = max(1, min(config.warmup_steps, k // 2))
     return config_lib.replace(config, chunk_steps=k, steps=k, eval_every=k, checkpoint_every=k,
                               warmup_steps=warmup, seeds=1)
@@ -461,7 +461,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     cfg = bench_config(config, steps)
     repeats = int(repeats or (2 if quick else 5))
     if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats}")
+        raise ConfigError(f"--repeats must be >= 1, got {repeats}")
     seed_counts = tuple(seed_counts or (QUICK_SEED_COUNTS if quick else SEED_COUNTS))
     if 1 not in seed_counts or any(n < 1 for n in seed_counts):
         raise ValueError(f"seed_counts must hold 1 (the program row) and counts >= 1, got {seed_counts}")

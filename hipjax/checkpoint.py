@@ -9,13 +9,10 @@ import os
 import jax
 import orbax.checkpoint as ocp
 
-from hipjax.config import Config, differences
-
-# Fields a resumed run may change: how far to go and how to report it.
-RESUMABLE_CHANGES = ("steps", "out", "tensorboard", "eval_every", "checkpoint_every")
+from hipjax.config import RESUMABLE_FIELDS, Config, ConfigError, differences
 
 
-class CheckpointMismatch(ValueError):
+class CheckpointMismatch(ConfigError):
     pass
 
 
@@ -48,13 +45,13 @@ def save(mgr: ocp.CheckpointManager, state, config: Config) -> None:
 
 
 def check_compatible(saved: Config, config: Config) -> None:
-    diffs = [d for d in differences(saved, config) if d.split(".")[0].split(":")[0] not in RESUMABLE_CHANGES]
+    diffs = {k: v for k, v in differences(saved, config).items() if k not in RESUMABLE_FIELDS}
     if diffs:
         raise CheckpointMismatch(
             "the checkpoint was written by a different config; these fields differ (saved != requested):\n  "
-            + "\n  ".join(diffs)
-            + "\nResume with the saved config (config.json in the run directory) or start a new run "
-              "with another --out.")
+            + "\n  ".join(f"{k}: {a!r} != {b!r}" for k, (a, b) in diffs.items())
+            + "\nResume with the saved config (`--resume --out DIR` alone uses it; only "
+            + ", ".join(RESUMABLE_FIELDS) + " may change) or start a new run with another --out.")
 
 
 def saved_config(mgr: ocp.CheckpointManager) -> Config | None:

@@ -1,79 +1,167 @@
-"""`python -m hipjax train|plot|bench ...`; the train flags are generated from the config dataclasses."""
+"""`python -m hipjax train|plot|bench ...`; the train flags are generated from the config's fields
+(`hipjax/config.py`: each `knob`'s help text, type and choices)."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import re
 import shlex
 import sys
 import typing
 
 from hipjax import config as config_lib
+from hipjax.config import ConfigError
 
-_SHORTCUTS = {"env": "env.name"}  # --env NAME is the family; --env.fidelity etc. set the rest
+EXIT_FAILURE = 1        # the run started and failed (training diverged, a crash)
+EXIT_USAGE = 2          # the command cannot run as given (a flag, a value, a run directory); nothing done
+EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM
+EXIT_CODES = (f"exit status: 0 done; {EXIT_FAILURE} the run failed (e.g. training diverged; the last checkpoint "
+              f"is kept); {EXIT_USAGE} a usage error (bad flag or value, unknown name, run directory in use or "
+              f"without a checkpoint): nothing was done; {EXIT_INTERRUPTED} interrupted (Ctrl-C, SIGTERM).")
+_SHORTCUTS = {"env.name": "env"}  # --env NAME is the family; --env.fidelity etc. set the rest
 
 
-def _parse_value(kind, text: str):
-    origin = typing.get_origin(kind)
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line (the flag, what it wants, an example) and exit status 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _type_name(kind) -> str:
     args = [a for a in typing.get_args(kind) if a is not type(None)]
-    if text.lower() == "none" and type(None) in typing.get_args(kind):
-        return None
-    if origin is typing.Union or origin is getattr(__import__("types"), "UnionType", None):
-        return _parse_value(args[0], text)
-    if origin is tuple:
-        return tuple(_parse_value(args[0], t) for t in text.replace(",", " ").split())
-    if kind is bool:
-        if text.lower() in ("1", "true", "yes", "on"):
-            return True
-        if text.lower() in ("0", "false", "no", "off"):
-            return False
-        raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
-    return kind(text)
+    optional = type(None) in typing.get_args(kind)
+    base = args[0] if optional else kind
+    if typing.get_origin(base) is tuple:
+        name = f"{typing.get_args(base)[0].__name__},..."
+    else:
+        name = {bool: "true|false"}.get(base, getattr(base, "__name__", str(base)))
+    return name + ("|none" if optional else "")
 
 
-def _fields(cls, prefix=""):
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        sub = config_lib._SUBCONFIGS.get(f.name) if not prefix else None
-        if sub is not None:
-            yield from _fields(sub, f"{f.name}.")
-        else:
-            yield f"{prefix}{f.name}", hints[f.name], f
+def _parse_value(kind, text: str, flag: str, example):
+    """`text` as a value of the type hint `kind`; an argparse error naming the flag otherwise."""
+    args = [a for a in typing.get_args(kind) if a is not type(None)]
+    if type(None) in typing.get_args(kind):
+        if text.lower() == "none":
+            return None
+        kind = args[0]
+    try:
+        if typing.get_origin(kind) is tuple:
+            return tuple(_parse_value(typing.get_args(kind)[0], t, flag, example)
+                         for t in text.replace(",", " ").split())
+        if kind is bool:
+            return {"1": True, "true": True, "yes": True, "on": True,
+                    "0": False, "false": False, "no": False, "off": False}[text.lower()]
+        if kind is int:
+            value = float(text)           # 1e6 is a fine way to write a million steps
+            if value != int(value):
+                raise ValueError
+            return int(value)
+        return kind(text)
+    except (KeyError, ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"expected {_type_name(kind)}, got {text!r} (e.g. --{flag} {example})")
 
 
-def _add_train_args(p: argparse.ArgumentParser, *, resume: bool = True, helps: dict | None = None) -> None:
-    p.add_argument("--preset", default="cpu", choices=("cpu", "paper"),
-                   help="starting values: cpu (small, the default) or paper (the original's)")
+def _example(value) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, tuple):
+        return ",".join(map(str, value))
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def _add_train_args(p: argparse.ArgumentParser, defaults: config_lib.Config, preset: str, *,
+                    resume: bool = True, helps: dict | None = None) -> None:
+    p.add_argument("--preset", default=argparse.SUPPRESS, choices=config_lib.PRESETS,
+                   help="starting values: cpu (small, the default) or paper (the original's); the defaults shown "
+                        f"below are {preset}'s" + (" for this --env and --algo" if preset != "cpu" else ""))
     if resume:
-        p.add_argument("--resume", action="store_true", help="continue the latest checkpoint in --out")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    defaults = config_lib.Config()
-    for name, kind, f in _fields(config_lib.Config):
-        flag = next((k for k, v in _SHORTCUTS.items() if v == name), name)
-        default = defaults
-        for part in name.split("."):
-            default = getattr(default, part)
-        p.add_argument(f"--{flag}", dest=name, default=argparse.SUPPRESS, metavar=flag.split(".")[-1].upper(),
-                       type=lambda t, k=kind: _parse_value(k, t),
-                       help=(helps or {}).get(name, f"(default: {default!r})"))
+        p.add_argument("--resume", action="store_true",
+                       help="continue the run in --out from its latest checkpoint with its saved config; only "
+                            f"{', '.join(config_lib.RESUMABLE_FIELDS[:-1])} may be changed")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no start-up lines")
+    groups = {}
+    for name, kind, f, section in config_lib.fields():
+        head = name.split(".")[0] if "." in name else "run"
+        if head not in groups:
+            doc = (section.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+            groups[head] = p.add_argument_group(f"{head} ({'--' + head + '.*' if head != 'run' else 'the run'})", doc)
+        flag = _SHORTCUTS.get(name, name)
+        default = config_lib.get(defaults, name)
+        choices = f.metadata.get("choices")
+        metavar = "{" + ",".join(choices) + "}" if choices else _type_name(kind).upper()
+        text = (helps or {}).get(name) or f"{f.metadata.get('help', '')} (default: {_example(default)})"
+        if name == "env.name":
+            import envs
+
+            metavar, text = "FAMILY", f"{text}; known: {', '.join(envs.names())}"
+        groups[head].add_argument(f"--{flag}", dest=name, default=argparse.SUPPRESS, metavar=metavar,
+                                  type=lambda t, k=kind, fl=flag, ex=_example(default): _parse_value(k, t, fl, ex),
+                                  help=text.replace("%", "%%"))
 
 
-def config_from_args(args: argparse.Namespace) -> config_lib.Config:
-    overrides = {k: v for k, v in vars(args).items() if "." in k or k in {f.name for f in dataclasses.fields(config_lib.Config)}}
-    return config_lib.Config.preset(args.preset, **overrides)
+def _as_flags(message: str) -> str:
+    """"config field 'sac.discount'" as the flag that sets it, "--sac.discount"."""
+    return re.sub(r"config field '([\w.]+)'", lambda m: "--" + _SHORTCUTS.get(m.group(1), m.group(1)), message)
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    names = {name for name, *_ in config_lib.fields()}
+    return {k: v for k, v in vars(args).items() if k in names}
+
+
+def _help_defaults(argv: list[str]) -> tuple[config_lib.Config, str]:
+    """The config the help's defaults come from: --preset's, for the --env and --algo given."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default="cpu")
+    pre.add_argument("--env", dest="env.name")
+    pre.add_argument("--algo")
+    known, _ = pre.parse_known_args(argv)
+    given = {k: v for k, v in vars(known).items() if k != "preset" and v is not None}
+    try:
+        return config_lib.Config.preset(known.preset, **given), known.preset
+    except ConfigError:
+        return config_lib.Config(), "cpu"   # the real parse reports the bad value
+
+
+def _train_config(args, parser) -> config_lib.Config:
+    from hipjax import trainer as train_lib
+
+    overrides = _overrides(args)
+    if args.resume:
+        if "out" not in overrides:
+            parser.error("--resume needs --out DIR, the run directory to continue")
+        if hasattr(args, "preset"):
+            print("note: --preset is ignored with --resume: the run continues with its saved config", file=sys.stderr)
+        return train_lib.resume_config(overrides.pop("out"), overrides)[0]
+    return config_lib.Config.preset(getattr(args, "preset", "cpu"), **overrides)
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hipjax", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    train_p = sub.add_parser("train", help="train one algorithm on one family")
-    _add_train_args(train_p)
-    plot_p = sub.add_parser("plot", help="learning curves of one or more run directories (PNG)")
-    plot_p.add_argument("run_dirs", nargs="+")
-    plot_p.add_argument("--out", default=None, help="PNG path (default: <first run>/curves.png)")
-    bench_p = sub.add_parser("bench", help="time the program against its ceilings and Brax's SAC (one table, "
-                                           "JSON + markdown under experiments/results/bench)")
-    _add_train_args(bench_p, resume=False, helps={
+    argv = sys.argv[1:] if argv is None else list(argv)
+    defaults, preset = _help_defaults(argv)
+    parser = _Parser(prog="python -m hipjax", description=__doc__, epilog=EXIT_CODES)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    train_p = sub.add_parser("train", help="train one algorithm on one family", epilog=EXIT_CODES,
+                             usage="python -m hipjax train [--preset {cpu,paper}] [--env FAMILY] [--algo ALGO] "
+                                   "[--FIELD VALUE ...] [--out DIR [--resume]] [--quiet]",
+                             description="Train one algorithm on one family; writes a run directory (--out).")
+    _add_train_args(train_p, defaults, preset)
+    plot_p = sub.add_parser("plot", help="figures comparing run directories (PNG)", epilog=EXIT_CODES,
+                            description="Learning curves per split (few-shot dashed), returns per member, and the "
+                                        "model error against θ adaptation, with legends naming what the runs vary.")
+    plot_p.add_argument("run_dirs", nargs="+", metavar="RUN")
+    plot_p.add_argument("--out", default=None,
+                        help="the curves' PNG; beside it <stem>_members.png and <stem>_model_error.png "
+                             "(default: plots/<run names>.png)")
+    plot_p.add_argument("--overwrite", action="store_true", help="allow replacing files inside an input run")
+    bench_p = sub.add_parser("bench", epilog=EXIT_CODES,
+                             usage="python -m hipjax bench [--env FAMILY] [--algo ALGO] [--FIELD VALUE ...] "
+                                   "[--quick] [--no_peer] [--repeats N] [--bench_out DIR]",
+                             help="time the program against its ceilings and Brax's SAC (one table, JSON + markdown "
+                                  "under experiments/results/bench)")
+    _add_train_args(bench_p, defaults, preset, resume=False, helps={
         "steps": "loop steps of one timed call, the bench's chunk (default: the config's chunk_steps)",
         "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8"})
     bench_p.add_argument("--quick", action="store_true", help="2 repeats and seeds rows 1 and 2 only")
@@ -82,55 +170,51 @@ def main(argv=None) -> int:
     bench_p.add_argument("--bench_out", default=None,
                          help="directory for <env>-<algo>.json/.md (default: experiments/results/bench)")
     args = parser.parse_args(argv)
+    try:
+        return _run(args, argv, {"train": train_p, "bench": bench_p, "plot": plot_p}[args.command])
+    except ConfigError as err:
+        print(f"error: {_as_flags(str(err))}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
 
+
+def _run(args, argv, parser) -> int:
     if args.command == "train":
         from hipjax import trainer as train_lib
 
-        try:
-            config = config_from_args(args)
-        except ValueError as err:
-            parser.error(str(err))
+        config = _train_config(args, parser)
+        if args.resume:
+            from hipjax import checkpoint
+
+            at = checkpoint.manager(config.out).latest_step()
+            if at >= config.steps:
+                print(f"{config.out} is at loop step {at} of {config.steps}: nothing to do; raise --steps to "
+                      "train further", file=sys.stderr)
+                return 0
         try:
             result = train_lib.train(config, resume=args.resume, progress=not args.quiet)
-        except (train_lib.TrainingDiverged, FileExistsError, FileNotFoundError, ValueError) as err:
+        except train_lib.TrainingDiverged as err:
             print(f"error: {err}", file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            return 130
-        from hipjax import plot
-
-        plot.learning_curves([result.run_dir])
-        plot.model_error_curves([result.run_dir])
-        print(train_lib.summary_text(result))
+            return EXIT_FAILURE
+        print(result.summary)
         return 0
     if args.command == "bench":
         from hipjax import bench
 
-        steps = vars(args).pop("steps", None)
-        try:
-            config = config_from_args(args)
-        except ValueError as err:
-            parser.error(str(err))
-        command = "python -m hipjax " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
+        overrides = _overrides(args)
+        steps = overrides.pop("steps", None)
+        config = config_lib.Config.preset(getattr(args, "preset", "cpu"), **overrides)
+        command = "python -m hipjax " + " ".join(shlex.quote(a) for a in argv)
         log = (lambda _msg: None) if args.quiet else print
-        try:
-            record = bench.run(config, steps=steps, quick=args.quick, peer=not args.no_peer, repeats=args.repeats,
-                               out_dir=args.bench_out or bench.DEFAULT_OUT, command=command, log=log)
-        except ValueError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            return 130
+        record = bench.run(config, steps=steps, quick=args.quick, peer=not args.no_peer, repeats=args.repeats,
+                           out_dir=args.bench_out or bench.DEFAULT_OUT, command=command, log=log)
         if args.quiet:
             print(bench.text_table(record))
         return 0
-    if args.command == "plot":
-        from hipjax import plot
+    from hipjax import plot
 
-        for path in plot.learning_curves(args.run_dirs, args.out):
-            print(path)
-        error_out = args.out and args.out.replace(".png", "_model_error.png")
-        for path in plot.model_error_curves(args.run_dirs, error_out):
-            print(path)
-        return 0
-    return 2
+    for path in plot.plot_runs(args.run_dirs, args.out, overwrite=args.overwrite):
+        print(path)
+    return 0
+

@@ -1,7 +1,8 @@
 """Every knob of a run, as frozen dataclasses validated on construction.
 
 `Config` is the whole run; `Config.preset("paper")` gives the original's values
-(shared/REFERENCE.md). The CLI (`python -m hipjax train --help`) is generated from these classes.
+(shared/REFERENCE.md). Each field's `knob` carries its help text and, where it has them, its
+choices: the CLI (`python -m hipjax train --help`) and the validation are generated from them.
 """
 
 from __future__ import annotations
@@ -17,17 +18,48 @@ UPDATE_SCHEDULES = ("per_task", "joint")
 # The original's one shared replay buffer and its batch (shared/REFERENCE.md).
 PAPER_REPLAY = 1_000_000
 PAPER_BATCH = 128
+PRESETS = ("cpu", "paper")
+# Fields a resumed run may change: how far it goes and how it reports (everything else would
+# make the continued run a different experiment from the one its first steps belong to).
+RESUMABLE_FIELDS = ("steps", "eval_every", "checkpoint_every", "tensorboard", "out")
+
+
+class ConfigError(ValueError):
+    """A run that cannot start as asked; the message names the field (or flag) and the fix."""
+
+
+def knob(default, help: str, *, choices: tuple | None = None, factory=None):
+    """A config field with its help text and, for a string option, its choices."""
+    metadata = {"help": help, "choices": choices}
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
 
 def _require(ok: bool, field: str, message: str) -> None:
     if not ok:
-        raise ValueError(f"config field {field!r}: {message}")
+        raise ConfigError(f"config field {field!r}: {message}")
 
 
-def _positive_int(obj, *names):
-    for name in names:
-        value = getattr(obj, name)
-        _require(isinstance(value, int) and not isinstance(value, bool) and value >= 1, name,
-                 f"must be an integer >= 1, got {value!r}")
+def _validate(obj, section: str, checks) -> None:
+    """Every field's choices, then `checks(name)`-style rules given as (field, ok, message)."""
+    for f in dataclasses.fields(obj):
+        choices = f.metadata.get("choices")
+        value = getattr(obj, f.name)
+        if choices is not None:
+            _require(value in choices, section + f.name, f"must be one of {choices}, got {value!r}")
+        elif f.type in ("bool", bool):
+            _require(isinstance(value, bool), section + f.name, f"must be true or false, got {value!r}")
+    for name, ok, message in checks:
+        _require(ok, section + name, message)
+
+
+def _is_int(value, lo=1) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= lo
+
+
+def _positive_ints(obj, *names):
+    return [(n, _is_int(getattr(obj, n)), f"must be an integer >= 1, got {getattr(obj, n)!r}") for n in names]
 
 
 def _in_range(obj, name, lo, hi, *, lo_open=False, hi_open=False):
@@ -35,81 +67,86 @@ def _in_range(obj, name, lo, hi, *, lo_open=False, hi_open=False):
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
     ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
     lo_b, hi_b = "(" if lo_open else "[", ")" if hi_open else "]"
-    _require(ok, name, f"must lie in {lo_b}{lo}, {hi}{hi_b}, got {value!r}")
+    return name, ok, f"must lie in {lo_b}{lo}, {hi}{hi_b}, got {value!r}"
+
+
+def _positive(obj, *names):
+    return [_in_range(obj, n, 0.0, float("inf"), lo_open=True, hi_open=True) for n in names]
+
+
+def _widths(obj, name):
+    value = getattr(obj, name)
+    return name, len(value) >= 1 and all(_is_int(h) for h in value), f"must be positive layer widths, got {value}"
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """The family and its wrappers."""
 
-    name: str = "walker_run_v1"
-    fidelity: str = "fast"          # "fast" (Playground's solver options) or "dmc" (dm_control's)
-    action_repeat: int = 2          # the original's; rewards are summed over repeats
-    episode_length: Optional[int] = None  # agent steps; None: the task's 1000 control steps / repeat
-    sticky_p: float = 0.0           # probability of seeing the previous observation again
-    train_members: Optional[tuple[int, ...]] = None  # None: the family's split["train"]
+    name: str = knob("walker_run_v1", "the family: one DMC task, eight members A..H (see README)")
+    fidelity: str = knob("fast", "physics options: Playground's solver settings (fast) or dm_control's (dmc)",
+                         choices=("fast", "dmc"))
+    action_repeat: int = knob(2, "physics steps per agent step; rewards are summed over them (the original's 2)")
+    episode_length: Optional[int] = knob(None, "agent steps per episode; none: the task's 1000 control steps / "
+                                               "action_repeat")
+    sticky_p: float = knob(0.0, "probability of seeing the previous observation again (the paper's sticky "
+                                "observations)")
+    train_members: Optional[tuple[int, ...]] = knob(None, "member indices (0..7 for A..H) to train on; none: the "
+                                                          "family's split, B,C,F,G")
 
     def __post_init__(self):
         import envs
 
-        _require(self.name in envs.names(), "env.name",
-                 f"unknown family {self.name!r}; known: {', '.join(envs.names())}")
-        _require(self.fidelity in envs.FIDELITIES, "env.fidelity",
-                 f"must be one of {envs.FIDELITIES}, got {self.fidelity!r}")
-        _positive_int(self, "action_repeat")
-        if self.episode_length is not None:
-            _positive_int(self, "episode_length")
-        _in_range(self, "sticky_p", 0.0, 1.0)
         if self.train_members is not None:
-            members = tuple(self.train_members)
-            object.__setattr__(self, "train_members", members)
-            _require(len(members) >= 1 and len(set(members)) == len(members)
-                     and all(isinstance(i, int) and 0 <= i < 8 for i in members),
-                     "env.train_members", f"must be distinct member indices in 0..7, got {members}")
+            object.__setattr__(self, "train_members", tuple(self.train_members))
+        members = self.train_members
+        _validate(self, "env.", [
+            ("name", self.name in envs.names(), f"unknown family {self.name!r}; known: {', '.join(envs.names())}"),
+            *_positive_ints(self, "action_repeat"),
+            *([] if self.episode_length is None else _positive_ints(self, "episode_length")),
+            _in_range(self, "sticky_p", 0.0, 1.0),
+            ("train_members", members is None or (len(members) >= 1 and len(set(members)) == len(members)
+                                                  and all(_is_int(i, 0) and i < 8 for i in members)),
+             f"must be distinct member indices in 0..7, got {members}"),
+        ])
 
 
 @dataclasses.dataclass(frozen=True)
 class SACConfig:
-    """Soft actor-critic: twin critics, tanh-Gaussian actor, learned temperature."""
+    """Soft actor-critic: twin critics, tanh-Gaussian actor, learned temperature, and the encoder
+    φ in front of actor and critic that every method shares (SAC-AE's structure)."""
 
-    hidden: tuple[int, ...] = (256, 256)
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
-    alpha_lr: float = 1e-4
-    alpha_beta1: float = 0.5
-    init_temperature: float = 0.1
-    discount: float = 0.99
-    critic_tau: float = 0.01
-    actor_update_period: int = 2
-    target_update_period: int = 2
-    log_std_min: float = -10.0
-    log_std_max: float = 2.0
-    # φ(o) in front of actor and critic, for every method (SAC-AE's structure, which the paper's
-    # baselines share with HiP-BMDP): "mlp" = obs -> encoder_hidden -> latent_dim -> LayerNorm
-    # -> tanh, trained by the critic (and by HiP-BMDP/DeepMDP's model losses); "none" = raw obs.
-    encoder: str = "mlp"
-    encoder_hidden: tuple[int, ...] = (256,)
-    latent_dim: int = 50
-    encoder_tau: float = 0.05       # the original's encoder τ
+    hidden: tuple[int, ...] = knob((256, 256), "hidden widths of the actor and of each critic")
+    actor_lr: float = knob(1e-3, "Adam learning rate of the actor")
+    critic_lr: float = knob(1e-3, "Adam learning rate of the critics and of the encoder φ")
+    alpha_lr: float = knob(1e-4, "Adam learning rate of the log-temperature")
+    alpha_beta1: float = knob(0.5, "Adam β1 of the log-temperature (the original's 0.5)")
+    init_temperature: float = knob(0.1, "initial entropy temperature α")
+    discount: float = knob(0.99, "discount γ of the soft Bellman target")
+    critic_tau: float = knob(0.01, "Polyak rate of the target critics")
+    actor_update_period: int = knob(2, "loop steps between actor and temperature updates")
+    target_update_period: int = knob(2, "loop steps between target updates (critics and φ)")
+    log_std_min: float = knob(-10.0, "lower bound of the actor's log standard deviation")
+    log_std_max: float = knob(2.0, "upper bound of the actor's log standard deviation")
+    encoder: str = knob("mlp", "φ(o): mlp = obs -> encoder_hidden -> latent_dim -> LayerNorm -> tanh, trained by "
+                               "the critic (and the model losses); none = raw observations", choices=("mlp", "none"))
+    encoder_hidden: tuple[int, ...] = knob((256,), "hidden widths of the encoder φ")
+    latent_dim: int = knob(50, "size of the latent state z = φ(o)")
+    encoder_tau: float = knob(0.05, "Polyak rate of the target encoder (the original's 0.05)")
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(self.hidden))
         object.__setattr__(self, "encoder_hidden", tuple(self.encoder_hidden))
-        _require(self.encoder in ("mlp", "none"), "sac.encoder", f"must be 'mlp' or 'none', got {self.encoder!r}")
-        _require(all(isinstance(h, int) and h >= 1 for h in self.encoder_hidden), "sac.encoder_hidden",
-                 f"must be positive layer widths, got {self.encoder_hidden}")
-        _positive_int(self, "latent_dim")
-        _in_range(self, "encoder_tau", 0.0, 1.0, lo_open=True)
-        _require(len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden),
-                 "sac.hidden", f"must be positive layer widths, got {self.hidden}")
-        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_temperature"):
-            _in_range(self, name, 0.0, float("inf"), lo_open=True, hi_open=True)
-        _in_range(self, "alpha_beta1", 0.0, 1.0, hi_open=True)
-        _in_range(self, "discount", 0.0, 1.0, hi_open=True)
-        _in_range(self, "critic_tau", 0.0, 1.0, lo_open=True)
-        _positive_int(self, "actor_update_period", "target_update_period")
-        _require(self.log_std_min < self.log_std_max, "sac.log_std_min",
-                 f"must be below log_std_max ({self.log_std_min} >= {self.log_std_max})")
+        _validate(self, "sac.", [
+            _widths(self, "hidden"), _widths(self, "encoder_hidden"), *_positive_ints(self, "latent_dim"),
+            _in_range(self, "encoder_tau", 0.0, 1.0, lo_open=True),
+            *_positive(self, "actor_lr", "critic_lr", "alpha_lr", "init_temperature"),
+            _in_range(self, "alpha_beta1", 0.0, 1.0, hi_open=True), _in_range(self, "discount", 0.0, 1.0, hi_open=True),
+            _in_range(self, "critic_tau", 0.0, 1.0, lo_open=True),
+            *_positive_ints(self, "actor_update_period", "target_update_period"),
+            ("log_std_min", self.log_std_min < self.log_std_max,
+             f"must be below log_std_max ({self.log_std_min} >= {self.log_std_max})"),
+        ])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,126 +164,124 @@ class HiPBMDPConfig:
                                     θ distances are proportional to the W2 distances)
     """
 
-    theta_dim: int = 50             # ψ(id): embedding 50 -> ReLU -> 100 -> ReLU -> 50
-    psi_hidden: int = 100
-    model_hidden: int = 200
-    alpha_psi: Optional[float] = None  # None: the family's value (agents.hipbmdp.ALPHA_PSI)
-    model_loss: str = "mse"
-    bisim_loss: str = "per_sample"
-    pairing: str = "same_latent"    # "same_latent" (eq. 2, original code) or "own_states" (eq. 3)
-    w2_action: str = "buffer"       # W2 at the buffer action (original code) or at π(s) ("policy", eq. 3)
-    freeze_psi: bool = False        # ψ never steps (the original's nobisim: contrastive.should_use=False)
-    model_lr: float = 1e-3
-    model_weight: float = 1.0
-    reward_weight: float = 1.0
-    fewshot_transitions: int = 100
-    fewshot_steps: int = 100
-    fewshot_lr: float = 1e-2
+    theta_dim: int = knob(50, "size of θ = ψ(id); ψ is an embedding -> ReLU -> psi_hidden -> ReLU -> theta_dim")
+    psi_hidden: int = knob(100, "hidden width of the task encoder ψ")
+    model_hidden: int = knob(200, "hidden width of the dynamics T and the reward model")
+    alpha_psi: Optional[float] = knob(None, "weight α_ψ of the task-bisimulation loss; none: the family's value "
+                                            "(the paper's table, else 0.01)")
+    model_loss: str = knob("mse", "L_T's form: per-dim MSE (eq. 3), half of it (the original code), or Gaussian "
+                                  "NLL", choices=("mse", "half_mse", "nll"))
+    bisim_loss: str = knob("per_sample", "mean over pairs (eq. 3) or the original's one norm over the batch",
+                           choices=("per_sample", "batch_frobenius"))
+    pairing: str = knob("same_latent", "W2 between two tasks' predictions from the same latents (eq. 2, the "
+                                       "original) or from each task's own states (eq. 3; needs update=joint)",
+                        choices=("same_latent", "own_states"))
+    w2_action: str = knob("buffer", "action at which W2 is taken: the buffer's (the original) or π(s) (eq. 3)",
+                          choices=("buffer", "policy"))
+    freeze_psi: bool = knob(False, "ψ never steps (the original's nobisim, whose ψ optimiser never steps)")
+    model_lr: float = knob(1e-3, "Adam learning rate of φ, ψ, T and the reward model on the model losses")
+    model_weight: float = knob(1.0, "weight of the dynamics loss L_T")
+    reward_weight: float = knob(1.0, "weight of the reward loss")
+    fewshot_transitions: int = knob(100, "transitions collected per held-out member to fit θ few-shot")
+    fewshot_steps: int = knob(100, "gradient steps of the few-shot θ fit")
+    fewshot_lr: float = knob(1e-2, "Adam learning rate of the few-shot θ fit")
 
     def __post_init__(self):
-        _positive_int(self, "theta_dim", "psi_hidden", "model_hidden", "fewshot_transitions", "fewshot_steps")
-        if self.alpha_psi is not None:
-            _in_range(self, "alpha_psi", 0.0, float("inf"), hi_open=True)
-        for name, choices in (("model_loss", ("mse", "half_mse", "nll")),
-                              ("bisim_loss", ("per_sample", "batch_frobenius")),
-                              ("pairing", ("same_latent", "own_states")), ("w2_action", ("buffer", "policy"))):
-            _require(getattr(self, name) in choices, f"hipbmdp.{name}",
-                     f"must be one of {choices}, got {getattr(self, name)!r}")
-        _require(isinstance(self.freeze_psi, bool), "hipbmdp.freeze_psi", f"must be a bool, got {self.freeze_psi!r}")
-        for name in ("model_lr", "fewshot_lr"):
-            _in_range(self, name, 0.0, float("inf"), lo_open=True, hi_open=True)
-        _in_range(self, "model_weight", 0.0, float("inf"), hi_open=True)
-        _in_range(self, "reward_weight", 0.0, float("inf"), hi_open=True)
+        _validate(self, "hipbmdp.", [
+            *_positive_ints(self, "theta_dim", "psi_hidden", "model_hidden", "fewshot_transitions", "fewshot_steps"),
+            *([] if self.alpha_psi is None else [_in_range(self, "alpha_psi", 0.0, float("inf"), hi_open=True)]),
+            *_positive(self, "model_lr", "fewshot_lr"),
+            _in_range(self, "model_weight", 0.0, float("inf"), hi_open=True),
+            _in_range(self, "reward_weight", 0.0, float("inf"), hi_open=True),
+        ])
 
 
 @dataclasses.dataclass(frozen=True)
 class BaselineConfig:
     """The multi-task baselines' knobs (pcgrad, gradnorm, distral); their SAC is `sac`'s."""
 
-    pcgrad_mode: str = "one"        # "one" random other task per update (paper) or "all" (PCGrad's)
-    gradnorm_alpha: float = 1.0     # asymmetry α
-    gradnorm_lr: float = 1e-6       # Adam on the task weights
-    gradnorm_min_weight: float = 1e-3  # weights clamped below here, then renormalised to sum to T
-    gradnorm_reference: str = "initial"  # loss ratio against L_i(0) ("initial") or the last update's ("previous", mtrl's code)
-    distral_alpha: Optional[float] = None  # None: the family's value (agents.distral.DISTRAL_ALPHA)
-    distral_kl: str = "central_to_task"    # π0's loss: KL(π0‖π_i) (mtrl's code) or "task_to_central" KL(π_i‖π0) (Distral paper)
-    distral_regularise_actor: bool = False  # task actor also minimises -α_d log π0 + α_d log π_i (mtrl: plain SAC actor loss)
-    distral_eval_policy: str = "task"  # deterministic acting on training members: π_i ("task") or π0 ("central", mtrl's)
-    distral_data: str = "own"       # each task learner's batch: its own member's rows ("own") or rows of all members ("shared", mtrl's shared buffer)
+    pcgrad_mode: str = knob("one", "PCGrad projects against one random other task per update (the paper) or "
+                                   "against all (PCGrad's paper)", choices=("one", "all"))
+    gradnorm_alpha: float = knob(1.0, "GradNorm's asymmetry α")
+    gradnorm_lr: float = knob(1e-6, "Adam learning rate of GradNorm's task weights")
+    gradnorm_min_weight: float = knob(1e-3, "GradNorm's weights are clamped below this, then renormalised to sum "
+                                            "to the number of tasks")
+    gradnorm_reference: str = knob("initial", "GradNorm's loss ratio against L_i(0) or against the last update's "
+                                              "(mtrl's code)", choices=("initial", "previous"))
+    distral_alpha: Optional[float] = knob(None, "Distral's α; none: the family's value (the paper's table)")
+    distral_kl: str = knob("central_to_task", "π0's loss: KL(π0‖π_i) (mtrl's code) or KL(π_i‖π0) (Distral's "
+                                              "paper)", choices=("central_to_task", "task_to_central"))
+    distral_regularise_actor: bool = knob(False, "the task actors also minimise -α log π0 + α log π_i (mtrl: the "
+                                                 "plain SAC actor loss)")
+    distral_eval_policy: str = knob("task", "Distral's deterministic policy on training members: π_i or π0 "
+                                            "(mtrl's)", choices=("task", "central"))
+    distral_data: str = knob("own", "each task learner's batch: its own member's rows, or rows of all members "
+                                    "(mtrl's shared buffer; needs update=joint)", choices=("own", "shared"))
 
     def __post_init__(self):
-        _require(self.pcgrad_mode in ("one", "all"), "baselines.pcgrad_mode",
-                 f"must be 'one' or 'all', got {self.pcgrad_mode!r}")
-        _in_range(self, "gradnorm_alpha", 0.0, float("inf"), hi_open=True)
-        _in_range(self, "gradnorm_lr", 0.0, float("inf"), lo_open=True, hi_open=True)
-        _in_range(self, "gradnorm_min_weight", 0.0, 1.0, lo_open=True)
-        _require(self.gradnorm_reference in ("initial", "previous"), "baselines.gradnorm_reference",
-                 f"must be 'initial' or 'previous', got {self.gradnorm_reference!r}")
-        if self.distral_alpha is not None:
-            _in_range(self, "distral_alpha", 0.0, float("inf"), hi_open=True)
-        _require(self.distral_kl in ("central_to_task", "task_to_central"), "baselines.distral_kl",
-                 f"must be 'central_to_task' or 'task_to_central', got {self.distral_kl!r}")
-        _require(isinstance(self.distral_regularise_actor, bool), "baselines.distral_regularise_actor",
-                 f"must be a bool, got {self.distral_regularise_actor!r}")
-        _require(self.distral_eval_policy in ("task", "central"), "baselines.distral_eval_policy",
-                 f"must be 'task' or 'central', got {self.distral_eval_policy!r}")
-        _require(self.distral_data in ("own", "shared"), "baselines.distral_data",
-                 f"must be 'own' or 'shared', got {self.distral_data!r}")
+        _validate(self, "baselines.", [
+            _in_range(self, "gradnorm_alpha", 0.0, float("inf"), hi_open=True), *_positive(self, "gradnorm_lr"),
+            _in_range(self, "gradnorm_min_weight", 0.0, 1.0, lo_open=True),
+            *([] if self.distral_alpha is None else
+              [_in_range(self, "distral_alpha", 0.0, float("inf"), hi_open=True)]),
+        ])
 
 
 @dataclasses.dataclass(frozen=True)
 class Config:
     """One run: `steps` loop steps, each stepping every training member once."""
 
-    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
-    algo: str = "sac"
-    steps: int = 20_000             # loop steps (agent steps per training member)
-    seeds: int = 1                  # vmapped in the same program
-    seed: int = 0
-    batch_size: int = 128           # per training member
-    replay_capacity: int = 100_000  # transitions per member
-    warmup_steps: int = 1_000       # loop steps of uniform random actions before updates
-    warmup_burst: bool = False      # the original's: at loop step warmup_steps, warmup_steps updates at once
-    update: str = "joint"           # "per_task" (Algorithm 1) or "joint" (one task-stratified batch)
-    updates_per_step: int = 1
-    chunk_steps: int = 1_000        # loop steps per compiled chunk call
-    eval_every: int = 5_000         # loop steps between evaluations
-    eval_episodes: int = 2          # per member, deterministic policy
-    checkpoint_every: int = 10_000
-    out: Optional[str] = None       # run directory; None: runs/<env>-<algo>-<time>
-    tensorboard: bool = False
-    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
-    hipbmdp: HiPBMDPConfig = dataclasses.field(default_factory=HiPBMDPConfig)
-    baselines: BaselineConfig = dataclasses.field(default_factory=BaselineConfig)
+    env: EnvConfig = knob(None, "the family and its wrappers", factory=EnvConfig)
+    algo: str = knob("sac", "the agent", choices=ALGOS)
+    steps: int = knob(20_000, "loop steps; each steps every training member once (agent steps per member)")
+    seeds: int = knob(1, "independent seeds, vmapped in the same program")
+    seed: int = knob(0, "the first PRNG seed")
+    batch_size: int = knob(128, "samples per training member per update")
+    replay_capacity: int = knob(100_000, "replay transitions kept per training member")
+    warmup_steps: int = knob(1_000, "loop steps of uniform random actions before the first update")
+    warmup_burst: bool = knob(False, "the original's: at loop step warmup_steps, warmup_steps updates at once")
+    update: str = knob("joint", "per_task: one update per training member per loop step, on its own samples "
+                                "(Algorithm 1); joint: one update on a task-stratified batch", choices=UPDATE_SCHEDULES)
+    updates_per_step: int = knob(1, "gradient updates per loop step")
+    chunk_steps: int = knob(1_000, "loop steps per call of the compiled chunk (metrics are logged per chunk)")
+    eval_every: int = knob(5_000, "loop steps between evaluations (a multiple of chunk_steps)")
+    eval_episodes: int = knob(2, "deterministic evaluation episodes per member")
+    checkpoint_every: int = knob(10_000, "loop steps between checkpoints (a multiple of chunk_steps)")
+    out: Optional[str] = knob(None, "run directory; none: runs/<env>-<algo>-<date>")
+    tensorboard: bool = knob(False, "also write TensorBoard summaries under <out>/tensorboard")
+    sac: SACConfig = knob(None, "SAC and the encoder φ", factory=SACConfig)
+    hipbmdp: HiPBMDPConfig = knob(None, "HiP-BMDP's model parts", factory=HiPBMDPConfig)
+    baselines: BaselineConfig = knob(None, "the multi-task baselines", factory=BaselineConfig)
 
     def __post_init__(self):
         if isinstance(self.env, str):
             object.__setattr__(self, "env", EnvConfig(name=self.env))
-        _require(self.algo in ALGOS, "algo", f"unknown algorithm {self.algo!r}; known: {', '.join(ALGOS)}")
-        _require(self.update in UPDATE_SCHEDULES, "update",
-                 f"must be one of {UPDATE_SCHEDULES}, got {self.update!r}")
-        _positive_int(self, "steps", "seeds", "batch_size", "replay_capacity", "updates_per_step",
-                      "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every")
-        _require(isinstance(self.seed, int) and self.seed >= 0, "seed", f"must be an integer >= 0, got {self.seed!r}")
-        _require(isinstance(self.warmup_steps, int) and self.warmup_steps >= 0, "warmup_steps",
-                 f"must be an integer >= 0, got {self.warmup_steps!r}")
-        _require(self.batch_size <= self.replay_capacity, "batch_size",
-                 f"({self.batch_size}) cannot exceed replay_capacity ({self.replay_capacity})")
-        _require(isinstance(self.warmup_burst, bool), "warmup_burst", f"must be a bool, got {self.warmup_burst!r}")
-        _require(self.warmup_steps >= 1 or self.batch_size <= 1, "warmup_steps",
-                 "must be >= 1 so the replay holds data before the first update")
-        _require(self.hipbmdp.pairing != "own_states" or self.update == "joint", "hipbmdp.pairing",
-                 "'own_states' pairs rows of a task-stratified batch and needs update='joint'")
-        _require(self.algo not in JOINT_ONLY_ALGOS or self.update == "joint", "update",
-                 f"{self.algo} combines per-task gradients of one task-stratified batch and needs update='joint'")
-        _require(self.baselines.distral_data != "shared" or self.update == "joint", "baselines.distral_data",
-                 "'shared' draws each task learner's batch from all members' rows and needs update='joint'")
-        _require(self.algo not in ("hipbmdp", "hipbmdp_nobisim", "deepmdp") or self.sac.encoder != "none",
-                 "sac.encoder", f"{self.algo}'s latent model needs an encoder: set sac.encoder='mlp'")
-        _require(self.eval_every % self.chunk_steps == 0, "eval_every",
-                 f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.eval_every}")
-        _require(self.checkpoint_every % self.chunk_steps == 0, "checkpoint_every",
-                 f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.checkpoint_every}")
+        _validate(self, "", [
+            *_positive_ints(self, "steps", "seeds", "batch_size", "replay_capacity", "updates_per_step",
+                            "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every"),
+            ("seed", _is_int(self.seed, 0), f"must be an integer >= 0, got {self.seed!r}"),
+            ("warmup_steps", _is_int(self.warmup_steps, 0), f"must be an integer >= 0, got {self.warmup_steps!r}"),
+        ])
+        _validate(self, "", [
+            ("batch_size", self.batch_size <= self.replay_capacity,
+             f"({self.batch_size}) cannot exceed replay_capacity ({self.replay_capacity})"),
+            ("warmup_steps", self.warmup_steps >= 1 or self.batch_size <= 1,
+             "must be >= 1 so the replay holds data before the first update"),
+            ("hipbmdp.pairing", self.hipbmdp.pairing != "own_states" or self.update == "joint",
+             "'own_states' pairs rows of a task-stratified batch and needs update='joint'"),
+            ("update", self.algo not in JOINT_ONLY_ALGOS or self.update == "joint",
+             f"{self.algo} combines per-task gradients of one task-stratified batch and needs update='joint'"),
+            ("baselines.distral_data", self.baselines.distral_data != "shared" or self.update == "joint",
+             "'shared' draws each task learner's batch from all members' rows and needs update='joint'"),
+            ("sac.encoder", self.algo not in ("hipbmdp", "hipbmdp_nobisim", "deepmdp") or self.sac.encoder != "none",
+             f"{self.algo}'s latent model needs an encoder: set sac.encoder='mlp'"),
+            ("steps", self.steps % self.chunk_steps == 0,
+             f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.steps}"),
+            ("eval_every", self.eval_every % self.chunk_steps == 0,
+             f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.eval_every}"),
+            ("checkpoint_every", self.checkpoint_every % self.chunk_steps == 0,
+             f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.checkpoint_every}"),
+        ])
 
     # -- presets and (de)serialisation ----------------------------------------------------------
     @classmethod
@@ -281,7 +316,7 @@ class Config:
                        eval_episodes=10, checkpoint_every=10_000, **schedule,
                        sac=SACConfig(hidden=(1024, 1024), encoder_hidden=(1024,)))
             return replace(base, **{k: v for k, v in overrides.items() if k not in ("env", "env.name")})
-        raise ValueError(f"unknown preset {name!r}; presets: cpu, paper")
+        raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -299,7 +334,7 @@ def _from_dict(cls, data: dict):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key, value in data.items():
         if key not in fields:
-            raise ValueError(f"config has no field {key!r} (in {cls.__name__})")
+            raise ConfigError(f"config has no field {key!r} (in {cls.__name__})")
         sub = _dataclass_type(fields[key])
         if sub is not None and isinstance(value, dict):
             value = _from_dict(sub, value)
@@ -328,14 +363,45 @@ def replace(config: Config, **overrides) -> Config:
             flat[key] = value
     for head, sub in nested.items():
         if head not in _SUBCONFIGS:
-            raise ValueError(f"config has no section {head!r}; sections: {', '.join(_SUBCONFIGS)}")
-        flat[head] = dataclasses.replace(flat.get(head, getattr(config, head)), **sub)
-    return dataclasses.replace(config, **flat)
+            raise ConfigError(f"config has no section {head!r}; sections: {', '.join(_SUBCONFIGS)}")
+        flat[head] = _replace(flat.get(head, getattr(config, head)), f"{head}.", sub)
+    return _replace(config, "", flat)
 
 
-def differences(a: Config, b: Config) -> list[str]:
-    """Dotted field names whose values differ, for refusing a checkpoint of another config."""
-    out = []
+def _replace(obj, section: str, changes: dict):
+    names = {f.name for f in dataclasses.fields(obj)}
+    unknown = sorted(set(changes) - names)
+    if unknown:
+        raise ConfigError(f"config has no field {section + unknown[0]!r}; the fields of "
+                          f"{section.rstrip('.') or 'Config'} are: {', '.join(sorted(names))}")
+    return dataclasses.replace(obj, **changes)
+
+
+def fields(cls=None, prefix: str = ""):
+    """(dotted name, type hint, dataclasses.Field, section class) of every leaf field of a config
+    class, sections flattened: what the CLI and the help are generated from."""
+    import typing
+
+    cls = cls or Config
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        sub = _SUBCONFIGS.get(f.name) if not prefix else None
+        if sub is not None:
+            yield from fields(sub, f"{f.name}.")
+        else:
+            yield f"{prefix}{f.name}", hints[f.name], f, cls
+
+
+def get(config, dotted: str):
+    """The value of a dotted field name: get(c, "sac.actor_lr")."""
+    for part in dotted.split("."):
+        config = getattr(config, part)
+    return config
+
+
+def differences(a: Config, b: Config) -> dict[str, tuple]:
+    """{dotted field name: (value in a, value in b)} for every field whose values differ."""
+    out = {}
 
     def walk(x, y, prefix):
         for key in sorted(set(x) | set(y)):
@@ -343,7 +409,7 @@ def differences(a: Config, b: Config) -> list[str]:
             if isinstance(vx, dict) and isinstance(vy, dict):
                 walk(vx, vy, f"{prefix}{key}.")
             elif vx != vy:
-                out.append(f"{prefix}{key}: {vx!r} != {vy!r}")
+                out[prefix + key] = (vx, vy)
 
     walk(a.to_dict(), b.to_dict(), "")
     return out

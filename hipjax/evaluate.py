@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from hipjax.config import ConfigError
 from hipjax.types import Transition
 
 HORIZONS = (5, 100)
@@ -76,7 +77,7 @@ def adapt_theta(parts, agent, theta0, fit: Transition, held: Transition, steps: 
     adapted θ [M, θ] and, on the member's next transitions `held`, the model error after each of
     the `steps` (+ the start) for each horizon, [steps + 1, M]."""
     if max(horizons) > held.action.shape[0]:
-        raise ValueError(f"model-error horizons {horizons} need at least {max(horizons)} evaluation "
+        raise ConfigError(f"model-error horizons {horizons} need at least {max(horizons)} evaluation "
                          f"transitions, got {held.action.shape[0]}")
     h = parts.h
     encode = lambda obs: parts.encode(agent.sac.encoder_params, obs)

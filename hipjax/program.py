@@ -10,6 +10,7 @@ branches).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Any
 
@@ -20,7 +21,7 @@ from flax import struct
 
 import envs
 from hipjax import algorithms, evaluate as evaluate_lib, replay as replay_lib
-from hipjax.config import Config
+from hipjax.config import Config, ConfigError
 from hipjax.schedule import cond_or_zero_metrics, periodic
 from hipjax.types import Transition
 
@@ -47,6 +48,23 @@ def _tree_all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
+def _check_unroll_window(config: Config, episode_length: int) -> None:
+    """The model error unrolls T over the collected transitions [k, k + H) after the k few-shot
+    ones (H the longest horizon), all from one rollout started at a reset: an episode that
+    ends inside that window (a time limit at a multiple of the episode length) would leave no
+    valid window, and the error would be NaN. Refused here, by name, before any compile."""
+    k, horizon = config.hipbmdp.fewshot_transitions, max(evaluate_lib.HORIZONS)
+    ends = range(episode_length - 1, k + horizon - 1, episode_length)      # transitions that end one
+    inside = [t for t in ends if k <= t <= k + horizon - 2]
+    if inside:
+        raise ConfigError(
+            f"{config.algo}'s evaluation unrolls the latent model {horizon} steps over the collected transitions "
+            f"[{k}, {k + horizon}) after the {k} few-shot ones, but episodes of {episode_length} agent steps end "
+            f"inside that window (after transition {inside[0]}); use an env.episode_length of at least "
+            f"{k + horizon} (or dividing {k} and at least {horizon}), or set hipbmdp.fewshot_transitions "
+            f"to a multiple of the episode length")
+
+
 class Program:
     """Builds the compiled functions of one config on one family."""
 
@@ -56,11 +74,8 @@ class Program:
         self.train_members = tuple(config.env.train_members or family.split["train"])
         self.algo = algorithms.make(config, family.obs_size, family.action_size, self.train_members)
         parts = self.algo.parts
-        if parts is not None and parts.uses_task_encoder and family.episode_length < max(evaluate_lib.HORIZONS):
-            raise ValueError(
-                f"{config.algo}'s evaluation unrolls the latent model {max(evaluate_lib.HORIZONS)} steps within "
-                f"one episode, but episodes of {family.name} last {family.episode_length} agent steps "
-                f"(env.episode_length / action_repeat); raise env.episode_length or lower env.action_repeat")
+        if parts is not None and parts.uses_task_encoder:
+            _check_unroll_window(config, family.episode_length)
         self.train_model, _ = family.members_model(self.train_members)
         self.eval_model, _ = family.members_model(np.repeat(np.arange(len(family.members)), config.eval_episodes))
         self.train_chunk = jax.jit(self._train_chunk, donate_argnums=0)
@@ -68,13 +83,17 @@ class Program:
         self.init = jax.jit(self._init)
         self._compiled = None
 
-    def compiled(self, state: TrainState):
-        """(chunk, evaluate, compile seconds), compiled ahead of time once per Program."""
+    def compiled(self, state: TrainState, phase=None):
+        """(chunk, evaluate, compile seconds), compiled ahead of time once per Program.
+        `phase(text)`, a context manager, frames each compile (the trainer's progress lines)."""
         if self._compiled is None:
-            t0 = time.perf_counter()
-            chunk = self.train_chunk.lower(state).compile()
-            t1 = time.perf_counter()
-            evaluate = self.evaluate.lower(state).compile()
+            phase = phase or (lambda text: contextlib.nullcontext())
+            with phase(f"compiling the training chunk ({self.config.chunk_steps} loop steps)"):
+                t0 = time.perf_counter()
+                chunk = self.train_chunk.lower(state).compile()
+            with phase("compiling the evaluation"):
+                t1 = time.perf_counter()
+                evaluate = self.evaluate.lower(state).compile()
             self._compiled = (chunk, evaluate, {"compile_chunk_s": t1 - t0,
                                                 "compile_eval_s": time.perf_counter() - t1})
         return self._compiled

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import json
@@ -10,14 +11,14 @@ import signal
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import numpy as np
 
 import envs
-from hipjax import checkpoint, logging as runlog
-from hipjax.config import Config
+from hipjax import checkpoint, config as config_lib, logging as runlog, records
+from hipjax.config import Config, ConfigError
 from hipjax.program import Program
 
 
@@ -30,10 +31,12 @@ class Result:
     config: Config
     run_dir: str
     state: Any
-    metrics: list[dict]       # one record per chunk
-    evaluations: list[dict]   # one record per evaluation
+    metrics: list[dict]       # one record per chunk of this call
+    evaluations: list[dict]   # one record per evaluation of this call
     timings: dict
-    parameters: dict          # parameter_count of the agent
+    parameters: dict          # records.parameter_count of the agent
+    summary: str = ""         # what the CLI prints; also <run_dir>/summary.txt
+    changes: dict = dataclasses.field(default_factory=dict)  # a resume's {field: (saved, new)}
 
 
 class _StopRequest:
@@ -66,51 +69,6 @@ class _StopRequest:
         return False
 
 
-def split_returns(returns: np.ndarray, split: dict) -> dict:
-    """returns [S, 8] -> {split: {"mean", "stderr", "per_seed"}} (members averaged per seed)."""
-    out = {}
-    for name, members in split.items():
-        per_seed = returns[:, list(members)].mean(axis=1)
-        stderr = per_seed.std(ddof=1) / np.sqrt(len(per_seed)) if len(per_seed) > 1 else 0.0
-        out[name] = {"mean": float(per_seed.mean()), "stderr": float(stderr), "per_seed": per_seed.tolist()}
-    return out
-
-
-def evaluation_split(values, train_members) -> dict:
-    """{train, interpolation, extrapolation} -> member ids, from the members actually trained:
-    a held-out member is an interpolation when its parameter lies between the smallest and the
-    largest trained value, else an extrapolation (the paper's split for B, C, F, G). Empty
-    splits are left out."""
-    trained = sorted(int(m) for m in train_members)
-    lo, hi = min(values[m] for m in trained), max(values[m] for m in trained)
-    held = [m for m in range(len(values)) if m not in trained]
-    split = {"train": tuple(trained),
-             "interpolation": tuple(m for m in held if lo < values[m] < hi),
-             "extrapolation": tuple(m for m in held if not lo < values[m] < hi)}
-    return {k: v for k, v in split.items() if v}
-
-
-def evaluation_record(step: int, out: dict, split: dict) -> dict:
-    """Per seed and member as computed; per split averaged over members, then over seeds.
-    `split` comes from `evaluation_split` (the members trained), and is stored with the record."""
-    returns = np.asarray(out["returns"])
-    ev = {"step": step, "returns": returns.tolist(), "member_mean": returns.mean(0).tolist(),
-          "members_by_split": {k: list(v) for k, v in split.items()}, "split": split_returns(returns, split)}
-    for key in ("theta", "theta_fewshot"):
-        if key in out:
-            ev[key] = np.asarray(out[key]).tolist()          # [S, 8, θ]: zero-shot θ table, fitted θ
-    if "fewshot_returns" in out:
-        few = np.asarray(out["fewshot_returns"])
-        ev["fewshot"] = {"returns": few.tolist(), "split": split_returns(few, split)}
-        ev["model_error"] = {}
-        for key, curve in out.items():
-            if key.startswith("model_error_"):
-                curve = np.asarray(curve)                     # [S, steps + 1, 8]
-                ev["model_error"][key[len("model_error_"):]] = {
-                    name: curve[:, :, list(members)].mean(2).tolist() for name, members in split.items()}
-    return ev
-
-
 def schedule_warnings(config: Config) -> list[str]:
     """What a run's schedule will silently not do, said before any work."""
     out = []
@@ -130,67 +88,151 @@ def default_run_dir(config: Config) -> str:
 
 def build(config: Config) -> Program:
     env = config.env
-    family = envs.make(env.name, fidelity=env.fidelity, action_repeat=env.action_repeat,
-                       episode_length=env.episode_length, sticky_p=env.sticky_p)
+    try:
+        family = envs.make(env.name, fidelity=env.fidelity, action_repeat=env.action_repeat,
+                           episode_length=env.episode_length, sticky_p=env.sticky_p)
+    except ValueError as err:     # envs stands alone; its refusals are usage errors here
+        raise ConfigError(f"env: {err}") from err
     return Program(config, family)
 
 
+def _has_checkpoint(run_dir: str) -> bool:
+    path = os.path.join(run_dir, "checkpoints")
+    return os.path.isdir(path) and checkpoint.manager(run_dir).latest_step() is not None
+
+
+def resume_config(run_dir: str, overrides: dict | None = None) -> tuple[Config, dict]:
+    """The config to continue `run_dir` with: its latest checkpoint's config with `overrides`
+    (dotted names) applied, and {field: (saved, new)} of what they change. Only the fields in
+    `config.RESUMABLE_FIELDS` may change; any other is refused by name."""
+    if not _has_checkpoint(run_dir):
+        raise ConfigError(f"--resume: {run_dir} holds no checkpoint to continue; drop --resume to start a new "
+                          "run there, or point --out at the run to continue")
+    saved = checkpoint.saved_config(checkpoint.manager(run_dir))
+    config = config_lib.replace(saved, **{"out": run_dir, **(overrides or {})})
+    changes = config_lib.differences(saved, config)
+    refused = {k: v for k, v in changes.items() if k not in config_lib.RESUMABLE_FIELDS}
+    if refused:
+        raise ConfigError(
+            f"--resume continues {run_dir} with its saved config, and these flags would change it: "
+            + "; ".join(f"--{k} (saved {a!r}, given {b!r})" for k, (a, b) in refused.items())
+            + f". A resume may change only {', '.join(config_lib.RESUMABLE_FIELDS)}; for another "
+              "experiment start a new run with another --out.")
+    return config, {k: v for k, v in changes.items() if k != "out"}
+
+
+def check_run_dir(run_dir: str, resume: bool) -> None:
+    """Before any work: --out must be a directory that holds a checkpoint with --resume, and no
+    run without it (two runs in one directory would mix their records)."""
+    if os.path.exists(run_dir) and not os.path.isdir(run_dir):
+        raise ConfigError(f"--out {run_dir} is a file, not a run directory; choose another --out")
+    if resume and not _has_checkpoint(run_dir):
+        raise ConfigError(f"--resume: {run_dir} holds no checkpoint to continue; drop --resume to start a new "
+                          "run there, or point --out at the run to continue")
+    if not resume and (os.path.exists(os.path.join(run_dir, "config.json"))
+                       or os.path.isdir(os.path.join(run_dir, "checkpoints"))):
+        raise ConfigError(f"{run_dir} already holds a run; pass resume=True (--resume) to continue it, or choose "
+                          "another --out (two runs in one directory would mix their records)")
+
+
+@contextlib.contextmanager
+def _phase(log: Callable[[str], None], text: str, timings: dict | None = None, key: str | None = None):
+    """One line per start-up phase with its seconds; an interrupt or a failure in it says where."""
+    t0 = time.perf_counter()
+    log(f"hipjax: {text} ...")
+    try:
+        yield
+    except KeyboardInterrupt:
+        log(f"hipjax: interrupted while {text}: nothing was trained or written")
+        raise
+    seconds = time.perf_counter() - t0
+    if timings is not None and key:
+        timings[key] = seconds
+    log(f"hipjax: {text}: {seconds:.1f} s")
+
+
+def memory_check(program: Program, key, available: int | None = None) -> int:
+    """Bytes of the train state, refused before any allocation when it cannot fit the device
+    (`available` bytes; default: the accelerator's limit, or the host's available memory)."""
+    abstract = jax.eval_shape(program.init, key)
+    need = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract))
+    replay = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract.seeds.replay))
+    have = available or (jax.devices()[0].memory_stats() or {}).get("bytes_limit") or _available_host_memory()
+    # The chunk donates its input, but its evaluation and checkpoint copies need room too.
+    if have is not None and need > 0.8 * have:
+        cfg = program.config
+        raise ConfigError(
+            f"the train state needs {need / 2**30:.1f} GiB ({replay / 2**30:.1f} GiB of it the replay: "
+            f"replay_capacity {cfg.replay_capacity} x {len(program.train_members)} members x {cfg.seeds} seeds), "
+            f"more than 80% of the {have / 2**30:.1f} GiB available; lower --replay_capacity or --seeds")
+    return need
+
+
+def _available_host_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
 def train(config: Config, *, resume: bool = False, progress: bool = True, program: Program | None = None) -> Result:
-    """Runs `config` to `config.steps` loop steps; with `resume`, continues the run directory's
-    latest checkpoint exactly (refused if it was written by a different config)."""
-    if config.steps % config.chunk_steps:
-        raise ValueError(f"config field 'steps': must be a multiple of chunk_steps ({config.chunk_steps}), "
-                         f"got {config.steps}")
+    """Runs `config` to `config.steps` loop steps and writes the run directory (config,
+    parameters, metrics and evaluations as JSONL and CSV, checkpoints, curves.png, members.png,
+    summary.txt); returns the `Result`, whose `summary` is what the CLI prints. With `resume`,
+    continues the run directory's latest checkpoint exactly (refused if it was written by a
+    config that differs in more than `config.RESUMABLE_FIELDS`; `resume_config` builds one).
+    Nothing is written before the program has compiled."""
     run_dir = config.out or default_run_dir(config)
     config = dataclasses.replace(config, out=run_dir)
-    if os.path.exists(run_dir) and not os.path.isdir(run_dir):
-        raise FileExistsError(f"--out {run_dir} is a file, not a run directory; choose another --out")
-    holds_run = os.path.exists(os.path.join(run_dir, "config.json"))
-    if resume and not os.path.isdir(os.path.join(run_dir, "checkpoints")):
-        raise FileNotFoundError(f"--resume: {run_dir} holds no checkpoint to continue; drop --resume to start "
-                                "a new run there, or point --out at the run to continue")
-    used = FileExistsError(f"{run_dir} already holds a run; pass resume=True (--resume) to continue it, or "
-                           "choose another --out (two runs in one directory would mix their records)")
-    if not resume and holds_run:
-        raise used
-    os.makedirs(run_dir, exist_ok=True)
-    mgr = checkpoint.manager(run_dir)
-    if resume and mgr.latest_step() is None:
-        raise FileNotFoundError(f"--resume: {run_dir}/checkpoints holds no checkpoint to continue; drop --resume "
-                                "to start a new run there")
-    if not resume and mgr.latest_step() is not None:
-        raise used
+    check_run_dir(run_dir, resume)
+    changes = {}
     if resume:
-        checkpoint.check_compatible(checkpoint.saved_config(mgr), config)  # before any compile
+        saved = checkpoint.saved_config(checkpoint.manager(run_dir))
+        checkpoint.check_compatible(saved, config)
+        changes = {k: v for k, v in config_lib.differences(saved, config).items() if k != "out"}
     for warning in schedule_warnings(config):
         print(f"warning: {warning}", file=sys.stderr)
-
     if program is not None:
         checkpoint.check_compatible(program.config, config)
-    program = program or build(config)
-    family = program.family
-    split = evaluation_split(family.values, program.train_members)
-    timings = {"train_members": len(program.train_members)}
-    t0 = time.perf_counter()
-    state = program.init(jax.random.PRNGKey(config.seed))
-    jax.block_until_ready(state)
-    timings["init_s"] = time.perf_counter() - t0
-    parameters = parameter_count(jax.tree.map(lambda x: x[0], state.seeds.agent))
-    with open(os.path.join(run_dir, "parameters.json"), "w") as f:
-        json.dump(parameters, f, indent=2)
-    if resume:
-        restored = checkpoint.restore(mgr, state, config)
-        if restored is not None:
-            state = restored
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        f.write(config.to_json())
+    log = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
 
-    chunk, evaluate, compile_times = program.compiled(state)
+    timings = {}
+    key = jax.random.PRNGKey(config.seed)
+    if program is None:
+        with _phase(log, f"building {config.env.name} (8 members, {config.env.fidelity} physics)", timings, "build_s"):
+            program = build(config)
+    with _phase(log, f"initialising {config.seeds} seed(s)", timings, "init_s"):
+        memory_check(program, key)
+        state = program.init(key)
+        jax.block_until_ready(state)
+    mgr = checkpoint.manager(run_dir) if resume else None
+    if resume:
+        state = checkpoint.restore(mgr, state, config)
+    chunk, evaluate, compile_times = program.compiled(state, phase=lambda text: _phase(log, text))
     timings.update(compile_times)
 
-    log = runlog.RunLog(run_dir, config.tensorboard)
-    transitions_per_step = len(program.train_members)
+    os.makedirs(run_dir, exist_ok=True)
+    mgr = mgr or checkpoint.manager(run_dir)
+    parameters = records.parameter_count(jax.tree.map(lambda x: x[0], state.seeds.agent))
+    with open(os.path.join(run_dir, "parameters.json"), "w") as f:
+        json.dump(parameters, f, indent=2)
     step = int(jax.device_get(state.step))
+    if resume:
+        timings["resumed_at"] = step
+        runlog.RunLog(run_dir).write("resumes", {"step": step, "time": datetime.datetime.now().isoformat(
+            timespec="seconds"), "changes": {k: list(v) for k, v in changes.items()}})
+    else:
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            f.write(config.to_json())
+
+    split = records.evaluation_split(program.family.values, program.train_members)
+    timings["train_members"] = len(program.train_members)
+    log_file = runlog.RunLog(run_dir, config.tensorboard)
+    transitions_per_step = len(program.train_members)
     bar = runlog.Progress(config.steps, step, transitions_per_step) if progress else None
     metrics_log, evals = [], []
     train_time = eval_time = 0.0
@@ -218,12 +260,12 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                       "per_seed": {k: np.asarray(v).tolist() for k, v in scalars.items()}}
             if step % config.eval_every == 0 or step == config.steps:
                 t0 = time.perf_counter()
-                ev = evaluation_record(step, jax.device_get(evaluate(state)), split)
+                ev = records.evaluation_record(step, jax.device_get(evaluate(state)), split)
                 eval_time += time.perf_counter() - t0
-                log.write("eval", ev)
+                log_file.write("eval", ev)
                 evals.append(ev)
                 record["eval"] = {k: v["mean"] for k, v in ev["split"].items()}
-            log.write("metrics", record)
+            log_file.write("metrics", record)
             metrics_log.append(record)
             if step % config.checkpoint_every == 0 or step == config.steps:
                 checkpoint.save(mgr, state, config)
@@ -250,48 +292,16 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     timings.update(train_s=train_time, eval_s=eval_time)
     with open(os.path.join(run_dir, "timings.json"), "w") as f:
         json.dump(timings, f, indent=2)
+    text = records.summary_text(config, parameters=parameters, evaluations=evals, timings=timings,
+                                chunks=len(metrics_log), run_dir=run_dir, changes=changes)
+    with open(os.path.join(run_dir, "summary.txt"), "w") as f:
+        f.write(text + "\n")
+    from hipjax import plot
+
+    try:
+        plot.run_figures(run_dir)
+    except Exception as err:  # noqa: BLE001 - the run is saved; a figure must not fail it
+        print(f"warning: the run is saved, but its figures could not be drawn ({type(err).__name__}: {err}); "
+              f"retry with `python -m hipjax plot {run_dir}`", file=sys.stderr)
     return Result(config=config, run_dir=run_dir, state=state, metrics=metrics_log, evaluations=evals,
-                  timings=timings, parameters=parameters)
-
-
-def parameter_count(agent) -> dict:
-    """Trainable parameters of one seed's agent: every `*params` field of its state (nested
-    states included), target copies excluded. {"total": n, "by_part": {path: n}}."""
-    parts = {}
-
-    def walk(node, prefix):
-        if dataclasses.is_dataclass(node):
-            for f in dataclasses.fields(node):
-                if f.name.endswith("params") and not f.name.startswith("target"):
-                    parts[prefix + f.name] = int(sum(np.size(x) for x in jax.tree.leaves(getattr(node, f.name))))
-                elif dataclasses.is_dataclass(getattr(node, f.name)):
-                    walk(getattr(node, f.name), f"{prefix}{f.name}.")
-
-    walk(agent, "")
-    return {"total": sum(parts.values()), "by_part": {k: v for k, v in parts.items() if v}}
-
-
-def summary_text(result: Result) -> str:
-    cfg = result.config
-    lines = [f"hipjax: {cfg.algo} on {cfg.env.name}, {cfg.steps} loop steps x {cfg.seeds} seed(s), "
-             f"{result.parameters['total']:,} parameters"]
-    if result.evaluations:
-        last = result.evaluations[-1]
-        spread = cfg.seeds >= 2
-        lines.append(f"evaluation at loop step {last['step']} ({cfg.eval_episodes} episode(s) per member, mean"
-                     + (" ± standard error over seeds" if spread else " of the one seed") + "):")
-        label = lambda name: f"{name} ({','.join(envs.MEMBERS[m] for m in last['members_by_split'][name])})"
-        cell = lambda v: f"{v['mean']:8.1f}" + (f" ± {v['stderr']:.1f}" if spread else "")
-        for name, v in last["split"].items():
-            few = last.get("fewshot", {}).get("split", {}).get(name)
-            lines.append(f"  {label(name):<26} {cell(v)}" + (f"   few-shot {cell(few)}" if few and name != "train" else ""))
-        members = "  ".join(f"{m}:{r:.0f}" for m, r in zip(envs.MEMBERS, last["member_mean"]))
-        lines.append(f"  per member     {members}")
-    t = result.timings
-    if t.get("train_s"):
-        sps = len(result.metrics) * cfg.chunk_steps / t["train_s"]
-        lines.append(f"speed: {sps:.0f} loop steps/s = {sps * t['train_members']:.0f} env-steps/s "
-                     f"({t['train_members']} members), excluding compile ({t['compile_chunk_s']:.0f} s "
-                     f"chunk, {t['compile_eval_s']:.0f} s evaluation); evaluation took {t['eval_s']:.0f} s")
-    lines.append(f"run directory: {result.run_dir}")
-    return "\n".join(lines)
+                  timings=timings, parameters=parameters, summary=text, changes=changes)

@@ -8,7 +8,8 @@ import pytest
 
 import envs
 import hipjax
-from hipjax import evaluate
+from hipjax import evaluate, program as program_lib
+from hipjax.config import ConfigError
 from hipjax.agents.hipbmdp import Parts
 from hipjax.types import Transition
 
@@ -153,11 +154,18 @@ def test_collect_keeps_the_true_next_observation_at_episode_ends():
     assert np.all(np.abs(fresh[:, -2:]) < 0.1)
 
 
-def test_task_encoder_evaluation_needs_episodes_as_long_as_the_unroll():
+@pytest.mark.parametrize("episode_length, refused", [(50, True), (125, True), (150, True), (100, False),
+                                                     (200, False), (500, False)])
+def test_task_encoder_evaluation_refuses_episodes_that_end_inside_the_unroll(episode_length, refused):
+    """The 100-step unroll runs over transitions [100, 200) of one rollout from a reset; an episode
+    that ends inside it (at 125, say) would leave no valid window and a NaN model error."""
     config = hipjax.replace(hipjax.Config(), algo="hipbmdp", **{"env.name": "cartpole_swingup_v0",
-                                                                "env.episode_length": 50})
-    with pytest.raises(ValueError, match="unrolls the latent model 100 steps within one episode"):
-        hipjax.trainer.build(config)
+                                                                "env.episode_length": episode_length})
+    if refused:
+        with pytest.raises(ConfigError, match="end inside that window"):
+            program_lib._check_unroll_window(config, episode_length)
+    else:
+        program_lib._check_unroll_window(config, episode_length)
 
 
 def test_program_evaluation_of_hipbmdp_end_to_end():
@@ -195,8 +203,8 @@ def test_program_evaluation_of_hipbmdp_end_to_end():
         assert curve.shape == (1, h.fewshot_steps + 1, 8) and np.all(np.isfinite(curve)) and np.all(curve > 0)
     np.testing.assert_allclose(np.asarray(out["model_error_k5"][0, 0]), np.asarray(want), rtol=1e-5)
     assert out["fewshot_returns"].shape == (1, 8) and np.all(np.isfinite(np.asarray(out["fewshot_returns"])))
-    split = hipjax.trainer.evaluation_split(fam.values, program.train_members)
-    record = hipjax.trainer.evaluation_record(10, jax.device_get(out), split)
+    split = hipjax.records.evaluation_split(fam.values, program.train_members)
+    record = hipjax.records.evaluation_record(10, jax.device_get(out), split)
     assert set(record["fewshot"]["split"]) == set(split) == set(record["model_error"]["k100"])
     np.testing.assert_allclose(record["model_error"]["k5"]["interpolation"][0],
                                np.asarray(out["model_error_k5"][0])[:, list(split["interpolation"])].mean(-1), rtol=1e-6)

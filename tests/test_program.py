@@ -13,7 +13,8 @@ import scipy.stats
 
 import envs
 import hipjax
-from hipjax import checkpoint, replay as replay_lib, trainer as train_lib
+from hipjax import checkpoint, cli, records, replay as replay_lib, trainer as train_lib
+from hipjax.config import ConfigError
 from hipjax.types import Transition
 
 
@@ -66,11 +67,23 @@ def _leaves(state):
 
 def test_resume_reaches_the_same_state_as_an_uninterrupted_run(program, tmp_path):
     straight = hipjax.train(dataclasses.replace(TINY, out=str(tmp_path / "a")), progress=False, program=program)
-    first = hipjax.train(dataclasses.replace(TINY, steps=20, out=str(tmp_path / "b")), progress=False, program=program)
+    run = str(tmp_path / "b")
+    first = hipjax.train(dataclasses.replace(TINY, steps=20, out=run), progress=False, program=program)
     assert int(first.state.step) == 20
-    resumed = hipjax.train(dataclasses.replace(TINY, out=str(tmp_path / "b")), resume=True, progress=False,
-                           program=program)
+    # `--resume --out b --steps 40`: the saved config (not the defaults), with the one change.
+    config, changes = train_lib.resume_config(run, {"steps": 40})
+    assert config == dataclasses.replace(TINY, out=run) and changes == {"steps": (20, 40)}
+    resumed = hipjax.train(config, resume=True, progress=False, program=program)
     assert int(resumed.state.step) == 40
+    # The change is recorded beside the start's config.json, which is kept, and summarised.
+    assert json.load(open(os.path.join(run, "config.json")))["steps"] == 20
+    assert [(r["step"], r["changes"]) for r in hipjax.logging.read(run, "resumes")] == [(20, {"steps": [20, 40]})]
+    assert "resumed at loop step 20, changing steps 20 -> 40" in resumed.summary
+    # Anything else is refused by name, from the library and from the command line.
+    with pytest.raises(ConfigError, match=r"--sac.actor_lr \(saved 0.001, given 0.0003\)"):
+        train_lib.resume_config(run, {"sac.actor_lr": 3e-4, "eval_every": 40})
+    assert cli.main(["train", "--out", run, "--resume", "--quiet", "--sac.actor_lr", "3e-4"]) == cli.EXIT_USAGE
+    assert cli.main(["train", "--out", run, "--resume", "--quiet"]) == 0      # at 40 of 40: nothing to do
     # The replay wrapped (40 steps > capacity 32), episodes were truncated (length 25), and
     # updates ran, so equality covers buffer, simulators, RNG, optimiser and parameters.
     assert int(resumed.state.seeds.replay.size[0]) == 32
@@ -106,9 +119,9 @@ def test_warmup_acts_randomly_and_does_not_update(program, tmp_path):
 def test_split_labels_follow_the_members_trained(program, tmp_path):
     """Held-out means not trained on: with train_members (A, C, D), B is an interpolation and
     E..H are extrapolations, in eval.jsonl, eval.csv and the summary."""
-    assert train_lib.evaluation_split(program.family.values, (0, 2, 3)) == {
+    assert records.evaluation_split(program.family.values, (0, 2, 3)) == {
         "train": (0, 2, 3), "interpolation": (1,), "extrapolation": (4, 5, 6, 7)}
-    assert train_lib.evaluation_split(program.family.values, (1, 2, 5, 6)) == dict(envs.PAPER_SPLIT)
+    assert records.evaluation_split(program.family.values, (1, 2, 5, 6)) == dict(envs.PAPER_SPLIT)
     run = str(tmp_path / "s")
     result = hipjax.train(dataclasses.replace(TINY, steps=20, out=run), progress=False, program=program)
     record = hipjax.logging.read(run, "eval")[-1]
@@ -127,7 +140,10 @@ def test_split_labels_follow_the_members_trained(program, tmp_path):
     assert result.parameters == {"total": encoder + actor + critic, "by_part": {
         "actor_params": actor, "critic_params": critic, "encoder_params": encoder}}
     assert json.load(open(os.path.join(run, "parameters.json"))) == result.parameters
-    text = train_lib.summary_text(result)
+    text = result.summary
+    # hipjax.train writes what the CLI's run writes, and returns the summary the CLI prints.
+    assert open(os.path.join(run, "summary.txt")).read() == text + "\n"
+    assert all(os.path.getsize(os.path.join(run, f)) > 1000 for f in ("curves.png", "members.png"))
     assert f"{encoder + actor + critic:,} parameters" in text
     assert "train (A,C,D)" in text and "interpolation (B)" in text and "extrapolation (E,F,G,H)" in text
     assert "±" in text      # 2 seeds: standard errors are shown
@@ -186,7 +202,7 @@ def test_checkpoint_of_another_config_is_refused_and_kept(program, tmp_path):
         hipjax.train(other, resume=True, progress=False)
     assert "sac.actor_lr" in str(err.value)
     assert checkpoint.manager(run).latest_step() == 20
-    with pytest.raises(FileExistsError, match="--resume"):
+    with pytest.raises(ConfigError, match="--resume"):
         hipjax.train(dataclasses.replace(TINY, out=run), progress=False, program=program)
 
 
@@ -210,8 +226,8 @@ def test_non_finite_training_stops_with_a_clear_message_and_keeps_the_checkpoint
 @pytest.mark.parametrize("overrides, field", [
     (dict(algo="ppo"), "algo"), (dict(steps=0), "steps"), (dict(batch_size=64, replay_capacity=32), "batch_size"),
     (dict(update="sometimes"), "update"), (dict(eval_every=30), "eval_every"),
-    ({"sac.discount": 1.5}, "discount"), ({"sac.hidden": (0,)}, "sac.hidden"),
-    ({"env.sticky_p": -0.1}, "sticky_p"), ({"env.name": "walker_fly"}, "env.name"),
+    ({"sac.discount": 1.5}, "sac.discount"), ({"sac.hidden": (0,)}, "sac.hidden"),
+    ({"env.sticky_p": -0.1}, "env.sticky_p"), ({"env.name": "walker_fly"}, "env.name"),
     ({"env.train_members": (1, 1)}, "env.train_members"),
 ])
 def test_config_validation_names_the_field(overrides, field):
@@ -264,17 +280,17 @@ def test_warmup_burst_does_warmup_steps_updates_when_warmup_ends():
 def test_resume_without_a_checkpoint_and_out_on_a_used_directory_are_refused(tmp_path):
     """Neither compiles nor writes: the checks come before any work."""
     empty = tmp_path / "empty"
-    with pytest.raises(FileNotFoundError, match="holds no checkpoint to continue"):
+    with pytest.raises(ConfigError, match="holds no checkpoint to continue"):
         hipjax.train(dataclasses.replace(TINY, out=str(empty)), resume=True, progress=False)
     used = tmp_path / "used"
     used.mkdir()
     (used / "config.json").write_text(TINY.to_json())
-    with pytest.raises(FileExistsError, match="already holds a run.*--resume"):
+    with pytest.raises(ConfigError, match="already holds a run.*--resume"):
         hipjax.train(dataclasses.replace(TINY, out=str(used)), progress=False)
     assert sorted(os.listdir(used)) == ["config.json"]
     a_file = tmp_path / "file"
     a_file.write_text("")
-    with pytest.raises(FileExistsError, match="is a file"):
+    with pytest.raises(ConfigError, match="is a file"):
         hipjax.train(dataclasses.replace(TINY, out=str(a_file)), progress=False)
 
 
@@ -283,3 +299,23 @@ def test_runs_that_would_not_update_or_evaluate_are_warned_about():
     quiet = train_lib.schedule_warnings(dataclasses.replace(TINY, steps=20, warmup_steps=20, eval_every=40,
                                                             checkpoint_every=20))
     assert len(quiet) == 2 and "does no update" in quiet[0] and "only evaluation is the one at the end" in quiet[1]
+
+
+def test_start_up_failures_are_usage_errors_that_leave_no_run_directory(program, tmp_path, capsys):
+    # A config refused while building (hipbmdp's unroll cannot fit TINY's 25-step episodes).
+    run = tmp_path / "never"
+    with pytest.raises(ConfigError, match="end inside that window"):
+        hipjax.train(hipjax.replace(TINY, algo="hipbmdp", out=str(run)), progress=False)
+    assert not run.exists()
+    # A train state bigger than the memory: its size and the fields that set it.
+    key = jax.random.PRNGKey(0)
+    need = train_lib.memory_check(program, key)                   # TINY fits this machine
+    leaves = jax.tree.leaves(program.init(key))
+    assert need == sum(x.size * x.dtype.itemsize for x in leaves)
+    with pytest.raises(ConfigError, match=r"replay_capacity 32 x 3 members x 2 seeds.*lower --replay_capacity"):
+        train_lib.memory_check(program, key, available=need)
+    # Ctrl-C while compiling says so, and that nothing was written.
+    with pytest.raises(KeyboardInterrupt):
+        with train_lib._phase(print, "compiling the training chunk"):
+            raise KeyboardInterrupt
+    assert "interrupted while compiling the training chunk: nothing was trained or written" in capsys.readouterr().out

@@ -25,7 +25,7 @@ import envs
 from hipjax import losses
 from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
-from hipjax.config import Config
+from hipjax.config import Config, ConfigError
 from hipjax.networks import GaussianDynamics, MLP, TaskEncoder
 from hipjax.types import Transition
 
@@ -67,7 +67,7 @@ class Parts:
         h = config.hipbmdp
         self.config, self.h, self.sac_cfg = config, h, config.sac
         if config.sac.encoder == "none":
-            raise ValueError(f"{config.algo}: the latent model T(z, a, θ) needs an encoder φ; set "
+            raise ConfigError(f"{config.algo}: the latent model T(z, a, θ) needs an encoder φ; set "
                              "sac.encoder='mlp'")
         self.obs_size, self.action_size = obs_size, action_size
         self.latent_dim = config.sac.latent_dim
@@ -76,7 +76,7 @@ class Parts:
         self.theta_dim = h.theta_dim if self.uses_task_encoder else 0
         self.alpha_psi = alpha_psi(config) if self.uses_task_encoder else 0.0
         if self.alpha_psi > 0 and len(self.train_members) < 2:
-            raise ValueError(f"{config.algo}: the task-bisimulation loss pairs two different training "
+            raise ConfigError(f"{config.algo}: the task-bisimulation loss pairs two different training "
                              f"members, but env.train_members has {len(self.train_members)}; train on "
                              "at least two members or use hipbmdp_nobisim")
         self.psi = TaskEncoder(NUM_IDS, h.theta_dim, h.psi_hidden, h.theta_dim)

@@ -1,0 +1,111 @@
+"""What a run directory's records say: the evaluation splits, per-evaluation records, parameter
+counts and the closing summary (shared by the trainer, the plots and `hipjax.train`'s caller)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+import envs
+
+
+def split_returns(returns: np.ndarray, split: dict) -> dict:
+    """returns [S, 8] -> {split: {"mean", "stderr", "per_seed"}} (members averaged per seed)."""
+    out = {}
+    for name, members in split.items():
+        per_seed = returns[:, list(members)].mean(axis=1)
+        stderr = per_seed.std(ddof=1) / np.sqrt(len(per_seed)) if len(per_seed) > 1 else 0.0
+        out[name] = {"mean": float(per_seed.mean()), "stderr": float(stderr), "per_seed": per_seed.tolist()}
+    return out
+
+
+def evaluation_split(values, train_members) -> dict:
+    """{train, interpolation, extrapolation} -> member ids, from the members actually trained:
+    a held-out member is an interpolation when its parameter lies between the smallest and the
+    largest trained value, else an extrapolation (the paper's split for B, C, F, G). Empty
+    splits are left out."""
+    trained = sorted(int(m) for m in train_members)
+    lo, hi = min(values[m] for m in trained), max(values[m] for m in trained)
+    held = [m for m in range(len(values)) if m not in trained]
+    split = {"train": tuple(trained),
+             "interpolation": tuple(m for m in held if lo < values[m] < hi),
+             "extrapolation": tuple(m for m in held if not lo < values[m] < hi)}
+    return {k: v for k, v in split.items() if v}
+
+
+def evaluation_record(step: int, out: dict, split: dict) -> dict:
+    """Per seed and member as computed; per split averaged over members, then over seeds.
+    `split` comes from `evaluation_split` (the members trained), and is stored with the record."""
+    returns = np.asarray(out["returns"])
+    ev = {"step": step, "returns": returns.tolist(), "member_mean": returns.mean(0).tolist(),
+          "members_by_split": {k: list(v) for k, v in split.items()}, "split": split_returns(returns, split)}
+    for key in ("theta", "theta_fewshot"):
+        if key in out:
+            ev[key] = np.asarray(out[key]).tolist()          # [S, 8, θ]: zero-shot θ table, fitted θ
+    if "fewshot_returns" in out:
+        few = np.asarray(out["fewshot_returns"])
+        ev["fewshot"] = {"returns": few.tolist(), "member_mean": few.mean(0).tolist(),
+                         "split": split_returns(few, split)}
+        ev["model_error"] = {}
+        for key, curve in out.items():
+            if key.startswith("model_error_"):
+                curve = np.asarray(curve)                     # [S, steps + 1, 8]
+                ev["model_error"][key[len("model_error_"):]] = {
+                    name: curve[:, :, list(members)].mean(2).tolist() for name, members in split.items()}
+    return ev
+
+
+def parameter_count(agent) -> dict:
+    """Trainable parameters of one seed's agent: every `*params` field of its state (nested
+    states included), target copies excluded. {"total": n, "by_part": {path: n}}."""
+    parts = {}
+
+    def walk(node, prefix):
+        if dataclasses.is_dataclass(node):
+            for f in dataclasses.fields(node):
+                if f.name.endswith("params") and not f.name.startswith("target"):
+                    parts[prefix + f.name] = int(sum(np.size(x) for x in jax.tree.leaves(getattr(node, f.name))))
+                elif dataclasses.is_dataclass(getattr(node, f.name)):
+                    walk(getattr(node, f.name), f"{prefix}{f.name}.")
+
+    walk(agent, "")
+    return {"total": sum(parts.values()), "by_part": {k: v for k, v in parts.items() if v}}
+
+
+def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: dict, chunks: int,
+                 run_dir: str, changes: dict | None = None) -> str:
+    """The closing summary: the last evaluation per split (± standard errors only with two or
+    more seeds; few-shot beside zero-shot where the agent has it), per member, the speed, and
+    what a resume changed."""
+    cfg = config
+    lines = [f"hipjax: {cfg.algo} on {cfg.env.name}, {cfg.steps} loop steps x {cfg.seeds} seed(s), "
+             f"{parameters['total']:,} parameters"]
+    if changes:
+        lines.append(f"resumed at loop step {timings.get('resumed_at', '?')}, changing "
+                     + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items())
+                     + " (recorded in resumes.jsonl; config.json keeps the start's)")
+    if evaluations:
+        last = evaluations[-1]
+        spread = cfg.seeds >= 2
+        few = last.get("fewshot")
+        lines.append(f"evaluation at loop step {last['step']} ({cfg.eval_episodes} episode(s) per member, mean"
+                     + (" ± standard error over seeds" if spread else " of the one seed")
+                     + ("; few-shot: θ fitted on held-out transitions" if few else "") + "):")
+        label = lambda name: f"{name} ({','.join(envs.MEMBERS[m] for m in last['members_by_split'][name])})"
+        cell = lambda v: f"{v['mean']:8.1f}" + (f" ± {v['stderr']:.1f}" if spread else "")
+        for name, v in last["split"].items():
+            shot = few["split"].get(name) if few else None
+            lines.append(f"  {label(name):<26} {cell(v)}" + (f"   few-shot {cell(shot)}" if shot and name != "train" else ""))
+        row = lambda means: "  ".join(f"{m}:{r:.0f}" for m, r in zip(envs.MEMBERS, means))
+        lines.append(f"  per member     {row(last['member_mean'])}")
+        if few:
+            lines.append(f"  few-shot       {row(few['member_mean'])}")
+    if timings.get("train_s"):
+        sps = chunks * cfg.chunk_steps / timings["train_s"]
+        lines.append(f"speed: {sps:.0f} loop steps/s = {sps * timings['train_members']:.0f} env-steps/s "
+                     f"({timings['train_members']} members), excluding compile ({timings['compile_chunk_s']:.0f} s "
+                     f"chunk, {timings['compile_eval_s']:.0f} s evaluation); evaluation took {timings['eval_s']:.0f} s")
+    lines.append(f"run directory: {run_dir}")
+    return "\n".join(lines)
