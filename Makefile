@@ -11,7 +11,7 @@ export MUJOCO_GL ?= egl
 
 TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT))
 
-.PHONY: install test train bench
+.PHONY: install test train bench lint
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -37,3 +37,6 @@ BENCH_ARGS ?= $(if $(filter sac,$(ALGO)),--sac.encoder none)
 
 bench: $(INSTALLED)
 	$(PY) -m hipjax bench --env $(ENV) --algo $(ALGO) $(BENCH_ARGS)
+
+lint: $(INSTALLED)
+	$(PY) -m ruff check hipjax envs tests experiments

@@ -7,7 +7,7 @@ Values are those of the original environments (facebookresearch/mtenv), see
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import mujoco
 

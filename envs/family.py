@@ -19,7 +19,8 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs import families, fidelity as fidelity_lib, wrappers
+from envs import families, wrappers
+from envs import fidelity as fidelity_lib
 
 
 @struct.dataclass
@@ -176,7 +177,10 @@ class Family:
                 "member A's values, so these members simulate alike in MJX (see the family's notes)",
                 stacklevel=3)
         self.action_size = int(self._task.action_size)
-        self.obs_size = int(np.prod(jax.eval_shape(self._task.reset, jax.random.key(0)).obs.shape))
+        obs = jax.eval_shape(self._task.reset, jax.random.key(0)).obs
+        # One member's observation, as shape and dtype (what replay storage and encoders follow).
+        self.obs_spec = jax.ShapeDtypeStruct((int(np.prod(obs.shape)),), obs.dtype)
+        self.obs_size = self.obs_spec.shape[0]
         self.n_substeps = int(self._task.n_substeps) * action_repeat
         self.control_dt = float(self._task.dt) * action_repeat
         self.reset = jax.jit(self._reset)

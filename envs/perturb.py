@@ -10,7 +10,7 @@ An element counts as following its class when its attribute still equals the cla
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import mujoco
 import numpy as np

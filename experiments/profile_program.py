@@ -10,9 +10,10 @@ import sys
 import jax
 import jax.numpy as jnp
 
-import hipjax
 import envs
-from hipjax import bench, replay as replay_lib, trainer
+import hipjax
+from hipjax import bench, trainer
+from hipjax import replay as replay_lib
 from hipjax.program import Program
 
 K, ROUNDS = 200, 4
@@ -40,7 +41,7 @@ def main() -> None:
     fam = base.family
     members = base.train_members
     algo = base.algo
-    fixed = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_size,
+    fixed = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
                                fam.action_size, members)
 
     if 1 in SECTIONS:
@@ -56,7 +57,8 @@ def main() -> None:
                 key, sub = jax.random.split(key)
                 # The reset that `Family.step_members` does in its batch-wide cond, done every step.
                 step = lambda s, a: family.reset_done(model, family.step_members(model, s, a, auto_reset=False))
-                body = lambda s, k: (step(s, jax.random.uniform(k, (len(members), family.action_size), minval=-1, maxval=1)), None)
+                shape = (len(members), family.action_size)
+                body = lambda s, k: (step(s, jax.random.uniform(k, shape, minval=-1, maxval=1)), None)
                 return jax.lax.scan(body, state, jax.random.split(sub, K))[0], key
             return run, (state, jax.random.PRNGKey(1))
 
@@ -94,7 +96,8 @@ def main() -> None:
                 agent = jax.tree.map(lambda p: (p + 1e-9 * b.reward.mean()).astype(p.dtype), agent)
                 return agent, {"critic_loss": b.obs.mean()}
 
-        interleaved({"program": chunk_runner(Program(cfg, fam)), "program, fixed batch": chunk_runner(FixedBatch(cfg, fam)),
+        interleaved({"program": chunk_runner(Program(cfg, fam)),
+                     "program, fixed batch": chunk_runner(FixedBatch(cfg, fam)),
                      "program, sampling, no update": chunk_runner(SampleOnly(cfg, fam))})
 
     if 4 in SECTIONS:

@@ -52,12 +52,12 @@ def main(root: str) -> None:
         path = os.path.join(run, "eval.jsonl")
         if not os.path.exists(path):
             continue
-        evals = [json.loads(l) for l in open(path)]
+        evals = [json.loads(line) for line in open(path)]
         last = evals[-1]
         few = last.get("fewshot", {}).get("split", {})
         params_path = os.path.join(run, "parameters.json")
         params = f"{json.load(open(params_path))['total']:,}" if os.path.exists(params_path) else "?"
-        chunks = [json.loads(l) for l in open(os.path.join(run, "metrics.jsonl"))]
+        chunks = [json.loads(line) for line in open(os.path.join(run, "metrics.jsonl"))]
         config = json.load(open(os.path.join(run, "config.json")))
         # Gradient steps of the critic: one per update, and one per member under per_task.
         per_update = len(last.get("members_by_split", {}).get("train", [])) if config["update"] == "per_task" else 1

@@ -14,18 +14,18 @@ import os
 
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
-import argparse       # noqa: E402
-import hashlib        # noqa: E402
-import json           # noqa: E402
-import subprocess     # noqa: E402
-import sys            # noqa: E402
+import argparse
+import hashlib
+import json
+import subprocess
+import sys
 
-import jax            # noqa: E402
-import numpy as np    # noqa: E402
+import jax
+import numpy as np
 
-import hipjax         # noqa: E402
-from hipjax import trainer  # noqa: E402
-from hipjax.config import ALGOS  # noqa: E402
+import hipjax
+from hipjax import trainer
+from hipjax.config import ALGOS
 
 
 def tiny(algo: str) -> hipjax.Config:

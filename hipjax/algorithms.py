@@ -1,52 +1,106 @@
-"""Algorithms by name: each is (init, act, update) over pure pytrees.
+"""The algorithm protocol, and the one registry of algorithms by name.
+
+An `Algorithm` is what the program and the evaluation know of an agent, pure functions over
+pytrees:
 
     init(key) -> agent
-    act(agent, obs[..., O], member[...], key, deterministic) -> action[..., A]
-    update(agent, batch: Transition[T, B, ...], key, step) -> (agent, metrics: dict of scalars)
+    act(agent, obs[M, ...], member[M], key, deterministic, acting) -> action[M, A]
+    update(agent, batch, key, step) -> (agent, metrics: dict of scalars)
+    sample(replay, key, batch_size) -> batch          what `update` reads (default: per-member
+                                                      [T, B] transitions, `replay.sample`)
+    init_acting(agent, member[M]) -> acting           state carried per acting env in the train
+    observe(agent, acting, transition) -> acting      state (default: none), e.g. a context or z
+    adapt(agent, rollouts, key) -> (policy, outputs)  what held-out members do before they are
+                                                      evaluated (None: nothing), e.g. few-shot θ
 
 `step` is the loop step (int32 scalar, shared by all seeds) that drives the periodic actor and
 target steps. Metrics named `actor_*` are measured on actor steps only (zeros elsewhere); the
-program averages them over those steps.
+program averages them over those steps. `member` is the member id, the only task information an
+agent gets (HiP-MDP); an agent that conditions on θ maps ids of held-out members to its
+zero-shot θ itself. `policy(obs, member, key) -> action` is a deterministic evaluation policy.
 
-`member` is the member id, the only task information an agent gets (HiP-MDP); an agent that
-conditions on θ maps ids of held-out members to its zero-shot θ itself.
+A registry entry names the module whose `algorithm(config, env, train_members, **options)`
+builds the agent, and a variant is a partial config of another entry's agent (nobisim is
+hipbmdp with α_ψ = 0, deepmdp is hipbmdp without ψ): adding an algorithm is one agent module,
+one line here and one test.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+import dataclasses
+import importlib
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+from hipjax import replay as replay_lib
+
+
+def no_acting_state(agent, member):
+    return ()
+
+
+def keep_acting_state(agent, acting, transition):
+    return acting
 
 
 class Algorithm(NamedTuple):
-    name: str
     init: Callable[..., Any]
     act: Callable[..., Any]
     update: Callable[..., Any]
-    parts: Any = None   # the model parts (φ, ψ, T, R) of agents that have them, for evaluations
+    sample: Callable[..., Any] = replay_lib.sample
+    init_acting: Callable[..., Any] = no_acting_state
+    observe: Callable[..., Any] = keep_acting_state
+    adapt: Callable[..., Any] | None = None
 
 
-def make(config, obs_size: int, action_size: int, train_members: tuple[int, ...]) -> Algorithm:
-    name = config.algo
-    if name == "sac":
-        from hipjax.agents import sac
+class EnvSpec(NamedTuple):
+    """What an agent is built for: the observation's shape and dtype, the action width, the
+    episode length in agent steps."""
+    obs_shape: tuple[int, ...]
+    obs_dtype: Any
+    action_size: int
+    episode_length: int
 
-        cfg = config.sac
-        return Algorithm(
-            name=name,
-            init=lambda key: sac.init(key, obs_size, action_size, cfg),
-            act=lambda agent, obs, member, key, deterministic: sac.act(agent, cfg, obs, key, deterministic),
-            update=lambda agent, batch, key, step: sac.update(agent, cfg, batch, key, step),
-        )
-    if name in ("hipbmdp", "hipbmdp_nobisim", "deepmdp"):
-        from hipjax.agents import hipbmdp
+    @classmethod
+    def of(cls, family) -> EnvSpec:
+        spec = family.obs_spec
+        return cls(tuple(spec.shape), spec.dtype, family.action_size, family.episode_length)
 
-        return hipbmdp.algorithm(config, obs_size, action_size, train_members)
-    if name in ("pcgrad", "gradnorm"):
-        from hipjax.agents import baselines
 
-        return baselines.algorithm(config, obs_size, action_size, train_members)
-    if name == "distral":
-        from hipjax.agents import distral
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    module: str                                   # its `algorithm(config, env, train_members, **options)`
+    config: dict = dataclasses.field(default_factory=dict)   # a variant's partial config (dotted names)
+    options: dict = dataclasses.field(default_factory=dict)  # keyword arguments of the builder
+    joint_only: bool = False      # combines per-task gradients of one task-stratified batch
+    latent_model: bool = False    # learns T(z, a) on the encoder φ's latents
+    sections: tuple[str, ...] = ()  # the config sections it reads beyond env, sac and the run's
 
-        return distral.algorithm(config, obs_size, action_size, train_members)
-    raise ValueError(f"unknown algorithm {name!r}")
+
+REGISTRY = {
+    "sac": Entry("hipjax.agents.sac"),
+    "hipbmdp": Entry("hipjax.agents.hipbmdp", latent_model=True, sections=("hipbmdp",)),
+    "hipbmdp_nobisim": Entry("hipjax.agents.hipbmdp", {"hipbmdp.alpha_psi": 0.0}, latent_model=True,
+                             sections=("hipbmdp",)),
+    "deepmdp": Entry("hipjax.agents.hipbmdp", {"hipbmdp.task_encoder": False}, latent_model=True,
+                     sections=("hipbmdp",)),
+    "pcgrad": Entry("hipjax.agents.baselines", options={"combiner": "pcgrad"}, joint_only=True,
+                    sections=("baselines",)),
+    "gradnorm": Entry("hipjax.agents.baselines", options={"combiner": "gradnorm"}, joint_only=True,
+                      sections=("baselines",)),
+    "distral": Entry("hipjax.agents.distral", sections=("baselines",)),
+}
+ALGOS = tuple(REGISTRY)
+
+
+def resolved(config):
+    """`config` with its algorithm's variant applied (hipbmdp_nobisim: α_ψ = 0, ...)."""
+    from hipjax import config as config_lib
+
+    return config_lib.replace(config, **REGISTRY[config.algo].config)
+
+
+def make(config, env: EnvSpec, train_members: tuple[int, ...]) -> Algorithm:
+    entry = REGISTRY[config.algo]
+    module = importlib.import_module(entry.module)
+    return module.algorithm(resolved(config), env, tuple(train_members), **entry.options)

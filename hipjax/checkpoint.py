@@ -70,7 +70,7 @@ def restore(mgr: ocp.CheckpointManager, abstract_state, config: Config):
     step = mgr.latest_step()
     try:
         layout = mgr.restore(step, args=ocp.args.Composite(layout=ocp.args.JsonRestore()))["layout"]
-    except Exception:  # noqa: BLE001 - a checkpoint written before layouts were saved
+    except Exception:
         layout = None
     expected = _layout(abstract_state)
     if layout != expected:

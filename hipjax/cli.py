@@ -4,12 +4,14 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import shlex
 import sys
 import typing
 
 from hipjax import config as config_lib
+from hipjax import presets
 from hipjax.config import ConfigError
 
 EXIT_FAILURE = 1        # the run started and failed (training diverged, a crash)
@@ -39,7 +41,7 @@ def _type_name(kind) -> str:
     return name + ("|none" if optional else "")
 
 
-def _parse_value(kind, text: str, flag: str, example):
+def _parse_value(kind, text: str, *, flag: str, example):
     """`text` as a value of the type hint `kind`; an argparse error naming the flag otherwise."""
     args = [a for a in typing.get_args(kind) if a is not type(None)]
     if type(None) in typing.get_args(kind):
@@ -48,7 +50,7 @@ def _parse_value(kind, text: str, flag: str, example):
         kind = args[0]
     try:
         if typing.get_origin(kind) is tuple:
-            return tuple(_parse_value(typing.get_args(kind)[0], t, flag, example)
+            return tuple(_parse_value(typing.get_args(kind)[0], t, flag=flag, example=example)
                          for t in text.replace(",", " ").split())
         if kind is bool:
             return {"1": True, "true": True, "yes": True, "on": True,
@@ -60,7 +62,8 @@ def _parse_value(kind, text: str, flag: str, example):
             return int(value)
         return kind(text)
     except (KeyError, ValueError, OverflowError):
-        raise argparse.ArgumentTypeError(f"expected {_type_name(kind)}, got {text!r} (e.g. --{flag} {example})")
+        raise argparse.ArgumentTypeError(
+            f"expected {_type_name(kind)}, got {text!r} (e.g. --{flag} {example})") from None
 
 
 def _example(value) -> str:
@@ -73,7 +76,7 @@ def _example(value) -> str:
 
 def _add_train_args(p: argparse.ArgumentParser, defaults: config_lib.Config, preset: str, *,
                     resume: bool = True, helps: dict | None = None) -> None:
-    p.add_argument("--preset", default=argparse.SUPPRESS, choices=config_lib.PRESETS,
+    p.add_argument("--preset", default=argparse.SUPPRESS, choices=presets.PRESETS,
                    help="starting values: cpu (small, the default) or paper (the original's); the defaults shown "
                         f"below are {preset}'s" + (" for this --env and --algo" if preset != "cpu" else ""))
     if resume:
@@ -96,9 +99,9 @@ def _add_train_args(p: argparse.ArgumentParser, defaults: config_lib.Config, pre
             import envs
 
             metavar, text = "FAMILY", f"{text}; known: {', '.join(envs.names())}"
+        parse = functools.partial(_parse_value, kind, flag=flag, example=_example(default))
         groups[head].add_argument(f"--{flag}", dest=name, default=argparse.SUPPRESS, metavar=metavar,
-                                  type=lambda t, k=kind, fl=flag, ex=_example(default): _parse_value(k, t, fl, ex),
-                                  help=text.replace("%", "%%"))
+                                  type=lambda text, parse=parse: parse(text), help=text.replace("%", "%%"))
 
 
 def _as_flags(message: str) -> str:
@@ -166,7 +169,8 @@ def main(argv=None) -> int:
         "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8"})
     bench_p.add_argument("--quick", action="store_true", help="2 repeats and seeds rows 1 and 2 only")
     bench_p.add_argument("--no_peer", action="store_true", help="skip the Brax SAC peer")
-    bench_p.add_argument("--repeats", type=int, default=None, help="interleaved rounds of timed calls (default: 5, --quick: 2; the seeds rows at most 3)")
+    bench_p.add_argument("--repeats", type=int, default=None,
+                         help="interleaved rounds of timed calls (default: 5, --quick: 2; the seeds rows at most 3)")
     bench_p.add_argument("--bench_out", default=None,
                          help="directory for <env>-<algo>.json/.md (default: experiments/results/bench)")
     args = parser.parse_args(argv)

@@ -9,74 +9,19 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from typing import Any, Optional
+from typing import Any
 
-ALGOS = ("sac", "hipbmdp", "hipbmdp_nobisim", "deepmdp", "pcgrad", "gradnorm", "distral")
+from hipjax.algorithms import ALGOS, REGISTRY
+from hipjax.knobs import ConfigError, _in_range, _is_int, _positive, _positive_ints, _require, _validate, _widths, knob
+
 # Baselines whose gradient combiners need every task's rows in one batch.
-JOINT_ONLY_ALGOS = ("pcgrad", "gradnorm")
+JOINT_ONLY_ALGOS = tuple(name for name, entry in REGISTRY.items() if entry.joint_only)
 UPDATE_SCHEDULES = ("per_task", "joint")
-# The original's one shared replay buffer and its batch (shared/REFERENCE.md).
-PAPER_REPLAY = 1_000_000
-PAPER_BATCH = 128
-PRESETS = ("cpu", "paper")
 # Fields a resumed run may change: how far it goes and how it reports (everything else would
 # make the continued run a different experiment from the one its first steps belong to).
 RESUMABLE_FIELDS = ("steps", "eval_every", "checkpoint_every", "tensorboard", "out")
 
-
-class ConfigError(ValueError):
-    """A run that cannot start as asked; the message names the field (or flag) and the fix."""
-
-
-def knob(default, help: str, *, choices: tuple | None = None, factory=None):
-    """A config field with its help text and, for a string option, its choices."""
-    metadata = {"help": help, "choices": choices}
-    if factory is not None:
-        return dataclasses.field(default_factory=factory, metadata=metadata)
-    return dataclasses.field(default=default, metadata=metadata)
-
-
-def _require(ok: bool, field: str, message: str) -> None:
-    if not ok:
-        raise ConfigError(f"config field {field!r}: {message}")
-
-
-def _validate(obj, section: str, checks) -> None:
-    """Every field's choices, then `checks(name)`-style rules given as (field, ok, message)."""
-    for f in dataclasses.fields(obj):
-        choices = f.metadata.get("choices")
-        value = getattr(obj, f.name)
-        if choices is not None:
-            _require(value in choices, section + f.name, f"must be one of {choices}, got {value!r}")
-        elif f.type in ("bool", bool):
-            _require(isinstance(value, bool), section + f.name, f"must be true or false, got {value!r}")
-    for name, ok, message in checks:
-        _require(ok, section + name, message)
-
-
-def _is_int(value, lo=1) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= lo
-
-
-def _positive_ints(obj, *names):
-    return [(n, _is_int(getattr(obj, n)), f"must be an integer >= 1, got {getattr(obj, n)!r}") for n in names]
-
-
-def _in_range(obj, name, lo, hi, *, lo_open=False, hi_open=False):
-    value = getattr(obj, name)
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
-    lo_b, hi_b = "(" if lo_open else "[", ")" if hi_open else "]"
-    return name, ok, f"must lie in {lo_b}{lo}, {hi}{hi_b}, got {value!r}"
-
-
-def _positive(obj, *names):
-    return [_in_range(obj, n, 0.0, float("inf"), lo_open=True, hi_open=True) for n in names]
-
-
-def _widths(obj, name):
-    value = getattr(obj, name)
-    return name, len(value) >= 1 and all(_is_int(h) for h in value), f"must be positive layer widths, got {value}"
+__all__ = ["ALGOS", "ConfigError", "knob"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,11 +32,11 @@ class EnvConfig:
     fidelity: str = knob("fast", "physics options: Playground's solver settings (fast) or dm_control's (dmc)",
                          choices=("fast", "dmc"))
     action_repeat: int = knob(2, "physics steps per agent step; rewards are summed over them (the original's 2)")
-    episode_length: Optional[int] = knob(None, "agent steps per episode; none: the task's 1000 control steps / "
+    episode_length: int | None = knob(None, "agent steps per episode; none: the task's 1000 control steps / "
                                                "action_repeat")
     sticky_p: float = knob(0.0, "probability of seeing the previous observation again (the paper's sticky "
                                 "observations)")
-    train_members: Optional[tuple[int, ...]] = knob(None, "member indices (0..7 for A..H) to train on; none: the "
+    train_members: tuple[int, ...] | None = knob(None, "member indices (0..7 for A..H) to train on; none: the "
                                                           "family's split, B,C,F,G")
 
     def __post_init__(self):
@@ -167,7 +112,7 @@ class HiPBMDPConfig:
     theta_dim: int = knob(50, "size of θ = ψ(id); ψ is an embedding -> ReLU -> psi_hidden -> ReLU -> theta_dim")
     psi_hidden: int = knob(100, "hidden width of the task encoder ψ")
     model_hidden: int = knob(200, "hidden width of the dynamics T and the reward model")
-    alpha_psi: Optional[float] = knob(None, "weight α_ψ of the task-bisimulation loss; none: the family's value "
+    alpha_psi: float | None = knob(None, "weight α_ψ of the task-bisimulation loss; none: the family's value "
                                             "(the paper's table, else 0.01)")
     model_loss: str = knob("mse", "L_T's form: per-dim MSE (eq. 3), half of it (the original code), or Gaussian "
                                   "NLL", choices=("mse", "half_mse", "nll"))
@@ -179,6 +124,7 @@ class HiPBMDPConfig:
     w2_action: str = knob("buffer", "action at which W2 is taken: the buffer's (the original) or π(s) (eq. 3)",
                           choices=("buffer", "policy"))
     freeze_psi: bool = knob(False, "ψ never steps (the original's nobisim, whose ψ optimiser never steps)")
+    task_encoder: bool = knob(True, "learn ψ and condition on θ (false: DeepMDP, --algo deepmdp)")
     model_lr: float = knob(1e-3, "Adam learning rate of φ, ψ, T and the reward model on the model losses")
     model_weight: float = knob(1.0, "weight of the dynamics loss L_T")
     reward_weight: float = knob(1.0, "weight of the reward loss")
@@ -208,7 +154,7 @@ class BaselineConfig:
                                             "to the number of tasks")
     gradnorm_reference: str = knob("initial", "GradNorm's loss ratio against L_i(0) or against the last update's "
                                               "(mtrl's code)", choices=("initial", "previous"))
-    distral_alpha: Optional[float] = knob(None, "Distral's α; none: the family's value (the paper's table)")
+    distral_alpha: float | None = knob(None, "Distral's α; none: the family's value (the paper's table)")
     distral_kl: str = knob("central_to_task", "π0's loss: KL(π0‖π_i) (mtrl's code) or KL(π_i‖π0) (Distral's "
                                               "paper)", choices=("central_to_task", "task_to_central"))
     distral_regularise_actor: bool = knob(False, "the task actors also minimise -α log π0 + α log π_i (mtrl: the "
@@ -247,7 +193,7 @@ class Config:
     eval_every: int = knob(5_000, "loop steps between evaluations (a multiple of chunk_steps)")
     eval_episodes: int = knob(2, "deterministic evaluation episodes per member")
     checkpoint_every: int = knob(10_000, "loop steps between checkpoints (a multiple of chunk_steps)")
-    out: Optional[str] = knob(None, "run directory; none: runs/<env>-<algo>-<date>")
+    out: str | None = knob(None, "run directory; none: runs/<env>-<algo>-<date>")
     tensorboard: bool = knob(False, "also write TensorBoard summaries under <out>/tensorboard")
     sac: SACConfig = knob(None, "SAC and the encoder φ", factory=SACConfig)
     hipbmdp: HiPBMDPConfig = knob(None, "HiP-BMDP's model parts", factory=HiPBMDPConfig)
@@ -262,6 +208,12 @@ class Config:
             ("seed", _is_int(self.seed, 0), f"must be an integer >= 0, got {self.seed!r}"),
             ("warmup_steps", _is_int(self.warmup_steps, 0), f"must be an integer >= 0, got {self.warmup_steps!r}"),
         ])
+        for name, value in REGISTRY[self.algo].config.items():
+            # A variant fixes these fields; a different value given with it is another experiment.
+            given, default = get(self, name), get(_defaults(), name)
+            _require(given in (value, default), name,
+                     f"{self.algo} is {REGISTRY[self.algo].module.split('.')[-1]} with {name}={value!r}; drop "
+                     f"--{name} {given!r}, or use another --algo")
         _validate(self, "", [
             ("batch_size", self.batch_size <= self.replay_capacity,
              f"({self.batch_size}) cannot exceed replay_capacity ({self.replay_capacity})"),
@@ -273,7 +225,7 @@ class Config:
              f"{self.algo} combines per-task gradients of one task-stratified batch and needs update='joint'"),
             ("baselines.distral_data", self.baselines.distral_data != "shared" or self.update == "joint",
              "'shared' draws each task learner's batch from all members' rows and needs update='joint'"),
-            ("sac.encoder", self.algo not in ("hipbmdp", "hipbmdp_nobisim", "deepmdp") or self.sac.encoder != "none",
+            ("sac.encoder", not REGISTRY[self.algo].latent_model or self.sac.encoder != "none",
              f"{self.algo}'s latent model needs an encoder: set sac.encoder='mlp'"),
             ("steps", self.steps % self.chunk_steps == 0,
              f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.steps}"),
@@ -285,44 +237,18 @@ class Config:
 
     # -- presets and (de)serialisation ----------------------------------------------------------
     @classmethod
-    def preset(cls, name: str, **overrides) -> "Config":
-        """"cpu": the small defaults. "paper": what the paper ran (shared/REFERENCE.md), on state
-        observations: 1M loop steps, 10 seeds, 1 500 warm-up steps, evaluation every 10k on 10
-        episodes, dm_control's physics, actor and critic 1024×2, one shared buffer of 1e6 split
-        over the training members, Algorithm 1's per-member updates of 128. The learning rates,
-        τs, periods, temperature and α_ψ / Distral α per family are the defaults already.
-        PCGrad and GradNorm combine per-member gradients of one stratified batch, so they run
-        update="joint" with as many gradient steps per loop step as the per-member methods take
-        (one per training member) on as many samples each (128 = members × batch_size)."""
-        if name == "cpu":
-            return replace(cls(), **overrides)
-        if name == "paper":
-            import envs
+    def preset(cls, name: str, **overrides) -> Config:
+        """A preset's config with `overrides` (dotted names): "cpu", the small defaults, or
+        "paper", what the paper ran (hipjax/presets.py)."""
+        from hipjax import presets
 
-            env = overrides.get("env")
-            env_name = env.name if isinstance(env, EnvConfig) else env if isinstance(env, str) else \
-                overrides.get("env.name", EnvConfig().name)
-            members = overrides.get("env.train_members", env.train_members if isinstance(env, EnvConfig) else None)
-            num_train = len(members) if members is not None else len(envs.families.get(env_name).split["train"])
-            batch = PAPER_BATCH
-            algo = overrides.get("algo", "sac")
-            schedule = dict(update="per_task", batch_size=batch, updates_per_step=1)
-            if algo in JOINT_ONLY_ALGOS:
-                schedule = dict(update="joint", batch_size=max(1, batch // num_train), updates_per_step=num_train)
-            # An EnvConfig given whole is taken as it is; otherwise dm_control's physics.
-            env = env if isinstance(env, EnvConfig) else EnvConfig(name=env_name, fidelity="dmc")
-            base = cls(env=env, steps=1_000_000, seeds=10,
-                       replay_capacity=PAPER_REPLAY // num_train, warmup_steps=1_500, eval_every=10_000,
-                       eval_episodes=10, checkpoint_every=10_000, **schedule,
-                       sac=SACConfig(hidden=(1024, 1024), encoder_hidden=(1024,)))
-            return replace(base, **{k: v for k, v in overrides.items() if k not in ("env", "env.name")})
-        raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
+        return presets.preset(name, **overrides)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Config":
+    def from_dict(cls, data: dict) -> Config:
         return _from_dict(cls, data)
 
     def to_json(self) -> str:
@@ -390,6 +316,10 @@ def fields(cls=None, prefix: str = ""):
             yield from fields(sub, f"{f.name}.")
         else:
             yield f"{prefix}{f.name}", hints[f.name], f, cls
+
+
+def _defaults() -> Config:
+    return Config()
 
 
 def get(config, dotted: str):

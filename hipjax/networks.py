@@ -7,6 +7,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+
 # The original (SAC-AE, mtrl) initialises linear layers orthogonally. Orthogonal init needs a
 # LAPACK QR, which on jaxlib 0.10.2's CPU backend takes ~0.2 s per 256x256 matrix and, vmapped
 # over seeds inside a jitted init, intermittently never returned (all XLA threads idle in a

@@ -1,4 +1,5 @@
-"""Gradient combiners over a leading task axis: PCGrad and GradNorm, as pure functions.
+"""The one optimiser step every learner takes (`gradient_step`), and the gradient combiners
+over a leading task axis: PCGrad and GradNorm, as pure functions.
 
 Every per-task argument is a pytree whose leaves carry a leading task axis [T, ...] (the output
 of `jax.vmap(jax.grad(task_loss))` over the rows of a [T, B] batch); a combiner returns one
@@ -30,6 +31,16 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
+
+
+def gradient_step(opt: optax.GradientTransformation, grads, opt_state, params, edit_updates=None):
+    """(params, opt_state) after one step of `opt` on `grads`; `edit_updates(updates)` may change
+    the updates before they are applied (HiP-BMDP's frozen ψ takes none)."""
+    updates, opt_state = opt.update(grads, opt_state, params)
+    if edit_updates is not None:
+        updates = edit_updates(updates)
+    return optax.apply_updates(params, updates), opt_state
+
 
 PCGRAD_MODES = ("one", "all")
 GRADNORM_REFERENCES = ("initial", "previous")
@@ -177,8 +188,8 @@ def gradnorm_step(state: GradNormState, task_losses: jax.Array, last_layer_grads
         return jnp.mean(jnp.abs(g - target))
 
     grad_loss, grad_w = jax.value_and_grad(loss)(state.weights)
-    updates, opt_state = gradnorm_optimizer(lr).update(grad_w, state.opt_state, state.weights)
-    weights = clamp_and_renormalise(optax.apply_updates(state.weights, updates), min_weight)
+    weights, opt_state = gradient_step(gradnorm_optimizer(lr), grad_w, state.opt_state, state.weights)
+    weights = clamp_and_renormalise(weights, min_weight)
     new = GradNormState(weights=weights, opt_state=opt_state,
                         reference_loss=task_losses if reference == "previous" else ref,
                         count=state.count + 1)

@@ -10,17 +10,15 @@ import os
 import numpy as np
 
 from hipjax import logging as runlog
-from hipjax.config import ALGOS, RESUMABLE_FIELDS, Config, ConfigError, differences
+from hipjax.algorithms import REGISTRY
+from hipjax.config import RESUMABLE_FIELDS, Config, ConfigError, differences
 
 SPLITS = ("train", "interpolation", "extrapolation")
 MEMBERS = "ABCDEFGH"
 # Legend names of the fields a comparison varies most often.
 _SHORT = {"hipbmdp.alpha_psi": "α_ψ", "baselines.distral_alpha": "α_distral"}
-# Config sections an algorithm does not read, left out of its legend.
-_MODEL_BASED = ("hipbmdp", "hipbmdp_nobisim", "deepmdp")
-_OTHER_ALGOS_SECTIONS = {algo: (() if algo in _MODEL_BASED else ("hipbmdp",))
-                         + (() if algo in ("pcgrad", "gradnorm", "distral") else ("baselines",))
-                         for algo in ALGOS}
+# Sections only some algorithms read (the registry says which); left out of the others' legends.
+_ALGORITHM_SECTIONS = ("hipbmdp", "baselines")
 
 
 def _pyplot():
@@ -55,7 +53,8 @@ def run_labels(run_dirs: list[str]) -> list[str]:
             continue
         parts = [config.algo]
         for name in varied:
-            if name.split(".")[0] in _OTHER_ALGOS_SECTIONS.get(config.algo, ()):
+            section = name.split(".")[0]
+            if section in _ALGORITHM_SECTIONS and section not in REGISTRY[config.algo].sections:
                 continue
             value = config.to_dict()
             for part in name.split("."):
@@ -94,11 +93,11 @@ def learning_curves(run_dirs: list[str], labels: list[str], out: str) -> str:
         for ax, split in zip(axes, SPLITS):
             if split not in evals[0]["split"]:
                 continue
-            mean, se = _mean_se(np.array([e["split"][split]["per_seed"] for e in evals]), 1)   # [E, S]
+            mean, se = _mean_se(np.array([e["split"][split]["per_seed"] for e in evals], dtype=float), 1)   # [E, S]
             color = _band(ax, steps, mean, se, label=label, color=color).get_color()
             few = [e for e in evals if "fewshot" in e]
             if few and split != "train":
-                mean, se = _mean_se(np.array([e["fewshot"]["split"][split]["per_seed"] for e in few]), 1)
+                mean, se = _mean_se(np.array([e["fewshot"]["split"][split]["per_seed"] for e in few], dtype=float), 1)
                 _band(ax, np.array([e["step"] for e in few]), mean, se, color=color, linestyle="--",
                       label=f"{label} few-shot")
                 fewshot = True
@@ -125,10 +124,10 @@ def member_returns(run_dirs: list[str], labels: list[str], out: str) -> str:
     ticks = list(MEMBERS)
     for run_dir, label in zip(run_dirs, labels):
         last = runlog.read(run_dir, "eval")[-1]
-        mean, se = _mean_se(np.array(last["returns"]), 0)                  # [S, 8]
+        mean, se = _mean_se(np.array(last["returns"], dtype=float), 0)                  # [S, 8]
         line = _band(ax, x, mean, se, label=f"{label} (step {last['step']})")
         if "fewshot" in last:
-            mean, se = _mean_se(np.array(last["fewshot"]["returns"]), 0)
+            mean, se = _mean_se(np.array(last["fewshot"]["returns"], dtype=float), 0)
             _band(ax, x, mean, se, color=line.get_color(), linestyle="--", label=f"{label} few-shot")
         trained = last["members_by_split"]["train"]
         ax.plot(x[trained], np.asarray(mean)[trained], "s", markersize=8, markerfacecolor="none",
@@ -165,7 +164,7 @@ def model_error_curves(run_dirs: list[str], labels: list[str], out: str) -> str 
             for col, split in enumerate(splits):
                 if split not in ev["model_error"][horizon]:
                     continue
-                mean, se = _mean_se(np.array(ev["model_error"][horizon][split]), 0)   # [S, steps + 1]
+                mean, se = _mean_se(np.array(ev["model_error"][horizon][split], dtype=float), 0)   # [S, steps + 1]
                 ax = axes[row, col]
                 _band(ax, np.arange(len(mean)), mean, se, label=label, markersize=0)
                 ax.set_title(f"{split}, {horizon[1:]}-step unroll")

@@ -1,6 +1,6 @@
 """The compiled program: one pytree state, `train_chunk` = scan over K loop steps of
-act -> step all training members -> store -> update, seeds vmapped; and an evaluation that
-runs the deterministic policy on all eight members.
+act -> step all training members -> store -> sample and update, seeds vmapped, through the
+algorithm protocol (`hipjax.algorithms`) only; the evaluation is `hipjax.evaluate`'s.
 
 The loop-step counter lives outside the seed axis: every seed is at the same step, so the
 warm-up switch and the agents' periodic actor and target steps (driven by the same counter) are
@@ -16,12 +16,13 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 import envs
-from hipjax import algorithms, evaluate as evaluate_lib, replay as replay_lib
-from hipjax.config import Config, ConfigError
+from hipjax import algorithms
+from hipjax import evaluate as evaluate_lib
+from hipjax import replay as replay_lib
+from hipjax.config import Config
 from hipjax.schedule import cond_or_zero_metrics, periodic
 from hipjax.types import Transition
 
@@ -34,6 +35,7 @@ class SeedState:
     key: jax.Array
     episode_return: jax.Array  # [T] return of the running episode
     last_return: jax.Array     # [T] return of the last finished episode (NaN before the first)
+    acting: Any = ()           # the algorithm's per-member acting state (`init_acting`, `observe`)
 
 
 @struct.dataclass
@@ -48,23 +50,6 @@ def _tree_all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
-def _check_unroll_window(config: Config, episode_length: int) -> None:
-    """The model error unrolls T over the collected transitions [k, k + H) after the k few-shot
-    ones (H the longest horizon), all from one rollout started at a reset: an episode that
-    ends inside that window (a time limit at a multiple of the episode length) would leave no
-    valid window, and the error would be NaN. Refused here, by name, before any compile."""
-    k, horizon = config.hipbmdp.fewshot_transitions, max(evaluate_lib.HORIZONS)
-    ends = range(episode_length - 1, k + horizon - 1, episode_length)      # transitions that end one
-    inside = [t for t in ends if k <= t <= k + horizon - 2]
-    if inside:
-        raise ConfigError(
-            f"{config.algo}'s evaluation unrolls the latent model {horizon} steps over the collected transitions "
-            f"[{k}, {k + horizon}) after the {k} few-shot ones, but episodes of {episode_length} agent steps end "
-            f"inside that window (after transition {inside[0]}); use an env.episode_length of at least "
-            f"{k + horizon} (or dividing {k} and at least {horizon}), or set hipbmdp.fewshot_transitions "
-            f"to a multiple of the episode length")
-
-
 class Program:
     """Builds the compiled functions of one config on one family."""
 
@@ -72,12 +57,9 @@ class Program:
         self.config = config
         self.family = family
         self.train_members = tuple(config.env.train_members or family.split["train"])
-        self.algo = algorithms.make(config, family.obs_size, family.action_size, self.train_members)
-        parts = self.algo.parts
-        if parts is not None and parts.uses_task_encoder:
-            _check_unroll_window(config, family.episode_length)
+        self.algo = algorithms.make(config, algorithms.EnvSpec.of(family), self.train_members)
         self.train_model, _ = family.members_model(self.train_members)
-        self.eval_model, _ = family.members_model(np.repeat(np.arange(len(family.members)), config.eval_episodes))
+        self.rollouts = evaluate_lib.Rollouts(family, config.eval_episodes)
         self.train_chunk = jax.jit(self._train_chunk, donate_argnums=0)
         self.evaluate = jax.jit(self._evaluate)
         self.init = jax.jit(self._init)
@@ -103,13 +85,15 @@ class Program:
         cfg, fam = self.config, self.family
         k_env, k_agent, key = jax.random.split(key, 3)
         t = len(self.train_members)
+        env = fam.reset_members(self.train_model, k_env, self.train_members)
+        agent = self.algo.init(k_agent)
         return SeedState(
-            env=fam.reset_members(self.train_model, k_env, self.train_members),
-            agent=self.algo.init(k_agent),
-            replay=replay_lib.init(t, cfg.replay_capacity, fam.obs_size, fam.action_size),
+            env=env, agent=agent,
+            replay=replay_lib.init(t, cfg.replay_capacity, fam.obs_spec, fam.action_size),
             key=key,
             episode_return=jnp.zeros((t,), jnp.float32),
             last_return=jnp.full((t,), jnp.nan, jnp.float32),
+            acting=self.algo.init_acting(agent, env.member),
         )
 
     def _init(self, key: jax.Array) -> TrainState:
@@ -122,7 +106,7 @@ class Program:
 
         def one_update(agent, key):
             k_sample, k_update = jax.random.split(key)
-            batch = replay_lib.sample(replay, k_sample, cfg.batch_size)
+            batch = self.algo.sample(replay, k_sample, cfg.batch_size)
             if cfg.update == "joint":
                 return self.algo.update(agent, batch, k_update, step)
             # Algorithm 1: one update per training member, each on that member's data, all at
@@ -140,14 +124,15 @@ class Program:
         cfg, fam = self.config, self.family
         key, k_act, k_random, k_update = jax.random.split(s.key, 4)
         obs = s.env.obs
-        policy_action = self.algo.act(s.agent, obs, s.env.member, k_act, False)
+        policy_action = self.algo.act(s.agent, obs, s.env.member, k_act, False, s.acting)
         random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
         action = jnp.where(step < cfg.warmup_steps, random_action, policy_action)
         env = fam.step_members(self.train_model, s.env, action, auto_reset=False)   # reset: _train_chunk
-        replay = replay_lib.add(s.replay, Transition(
+        transition = Transition(
             obs=obs, action=action, reward=env.reward, next_obs=env.next_obs,
             terminated=env.terminated.astype(jnp.float32), truncated=env.truncated.astype(jnp.float32),
-            member=env.member))
+            member=env.member)
+        replay = replay_lib.add(s.replay, transition)
 
         updating = step >= cfg.warmup_steps
         updates = lambda agent, key: self._updates(agent, replay, key, step)
@@ -166,7 +151,8 @@ class Program:
         episode_return = s.episode_return + env.reward
         s = SeedState(env=env, agent=agent, replay=replay, key=key,
                       episode_return=jnp.where(done, 0.0, episode_return),
-                      last_return=jnp.where(done, episode_return, s.last_return))
+                      last_return=jnp.where(done, episode_return, s.last_return),
+                      acting=self.algo.observe(agent, s.acting, transition))
         actor_step = updating & periodic(step, cfg.sac.actor_update_period)
         metrics = dict(metrics, updated=updating.astype(jnp.float32), actor_updated=actor_step.astype(jnp.float32),
                        reward=jnp.mean(env.reward))
@@ -198,54 +184,8 @@ class Program:
         summary["last_return"] = seeds.last_return             # [S, T]
         return TrainState(step=step, seeds=seeds), summary
 
-    # -- evaluation ---------------------------------------------------------------------------
-    def _returns(self, act, key):
-        """Mean return per member [M] of `eval_episodes` episodes under act(obs, member, key)."""
-        fam, cfg = self.family, self.config
-        k_reset, k_act = jax.random.split(key)
-        # One flat axis of members × episodes (member-major) rather than a nested vmap: the few-shot
-        # collection steps [members] the same way, so JAX traces and batches the MJX step for both
-        # once (tracing MJX dominates the build of a program).
-        members = np.repeat(np.arange(len(fam.members)), cfg.eval_episodes)
-        model = self.eval_model
-        state = fam.reset_members(model, k_reset, members)
-
-        def body(carry, k):
-            state, total, alive = carry
-            # One episode per env: nothing to reset.
-            state = fam.step_members(model, state, act(state.obs, state.member, k), auto_reset=False)
-            total = total + jnp.where(alive, state.reward, 0.0)
-            alive = alive & ~(state.terminated | state.truncated)
-            return (state, total, alive), None
-
-        zeros = jnp.zeros(state.t.shape, jnp.float32)
-        (_, total, _), _ = jax.lax.scan(body, (state, zeros, jnp.ones(state.t.shape, bool)),
-                                        jax.random.split(k_act, fam.episode_length))
-        return total.reshape(len(fam.members), cfg.eval_episodes).mean(axis=1)
-
-    def _evaluate_seed(self, agent, key):
-        k_zero, k_collect, k_few = jax.random.split(key, 3)
-        act = lambda obs, member, k: self.algo.act(agent, obs, member, k, True)
-        out = {"returns": self._returns(act, k_zero)}
-        parts = self.algo.parts
-        if parts is None or not parts.uses_task_encoder:
-            return out
-        h = self.config.hipbmdp
-        horizon = max(evaluate_lib.HORIZONS)
-        sample = lambda obs, member, k: self.algo.act(agent, obs, member, k, False)
-        data = evaluate_lib.collect(self.family, self.family.model, sample, k_collect,
-                                    h.fewshot_transitions + horizon)
-        k = h.fewshot_transitions
-        theta0 = parts.theta_table(agent)
-        theta, curves = evaluate_lib.adapt_theta(
-            parts, agent, theta0, jax.tree.map(lambda x: x[:k], data), jax.tree.map(lambda x: x[k:], data),
-            h.fewshot_steps, h.fewshot_lr)
-        adapted = lambda obs, member, k: parts.act(agent, obs, member, k, True, theta_table=theta)
-        return {**out, "fewshot_returns": self._returns(adapted, k_few), **curves,
-                "theta": theta0, "theta_fewshot": theta}
-
+    # -- evaluation (hipjax/evaluate.py) ------------------------------------------------------
     def _evaluate(self, state: TrainState) -> dict:
         """Per seed: deterministic-policy return per member [S, 8] (zero-shot θ for held-out
-        members); for agents with ψ also few-shot returns and model-error curves."""
-        keys = jax.vmap(lambda k: jax.random.fold_in(k, state.step))(state.seeds.key)
-        return jax.vmap(self._evaluate_seed)(state.seeds.agent, keys)
+        members); with the algorithm's `adapt` hook also the adapted returns and its records."""
+        return evaluate_lib.evaluate(self.algo, self.rollouts, state)

@@ -97,11 +97,17 @@ def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: 
         cell = lambda v: f"{v['mean']:8.1f}" + (f" ± {v['stderr']:.1f}" if spread else "")
         for name, v in last["split"].items():
             shot = few["split"].get(name) if few else None
-            lines.append(f"  {label(name):<26} {cell(v)}" + (f"   few-shot {cell(shot)}" if shot and name != "train" else ""))
+            fewshot = f"   few-shot {cell(shot)}" if shot and name != "train" else ""
+            lines.append(f"  {label(name):<26} {cell(v)}{fewshot}")
         row = lambda means: "  ".join(f"{m}:{r:.0f}" for m, r in zip(envs.MEMBERS, means))
         lines.append(f"  per member     {row(last['member_mean'])}")
         if few:
             lines.append(f"  few-shot       {row(few['member_mean'])}")
+    if "state_bytes" in timings:
+        mib = lambda b: f"{b / 2**20:,.1f} MiB"
+        lines.append(f"memory: train state {mib(timings['state_bytes'])}, of it the replay "
+                     f"{mib(timings['replay_bytes'])} ({mib(timings['replay_bytes_per_member'])} per member and seed "
+                     f"at replay_capacity {cfg.replay_capacity})")
     if timings.get("train_s"):
         sps = chunks * cfg.chunk_steps / timings["train_s"]
         lines.append(f"speed: {sps:.0f} loop steps/s = {sps * timings['train_members']:.0f} env-steps/s "

@@ -22,14 +22,17 @@ class Replay:
         return self.data.reward.shape[1]
 
 
-def init(num_members: int, capacity: int, obs_size: int, action_size: int, batch_shape=()) -> Replay:
-    """An empty buffer; `batch_shape` prefixes every leaf (e.g. (seeds,))."""
+def init(num_members: int, capacity: int, obs_spec: jax.ShapeDtypeStruct, action_size: int,
+         batch_shape=()) -> Replay:
+    """An empty buffer whose observations follow `obs_spec` (one member's observation: shape
+    and dtype); `batch_shape` prefixes every leaf (e.g. (seeds,))."""
     tc = tuple(batch_shape) + (num_members, capacity)
+    obs = lambda: jnp.zeros(tc + tuple(obs_spec.shape), obs_spec.dtype)
     data = Transition(
-        obs=jnp.zeros(tc + (obs_size,), jnp.float32),
+        obs=obs(),
         action=jnp.zeros(tc + (action_size,), jnp.float32),
         reward=jnp.zeros(tc, jnp.float32),
-        next_obs=jnp.zeros(tc + (obs_size,), jnp.float32),
+        next_obs=obs(),
         terminated=jnp.zeros(tc, jnp.float32),
         truncated=jnp.zeros(tc, jnp.float32),
         member=jnp.zeros(tc, jnp.int32),

@@ -3,7 +3,8 @@ and a cond that returns zero metrics on the branch not taken."""
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import chex
 import jax

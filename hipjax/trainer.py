@@ -11,13 +11,16 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import numpy as np
 
 import envs
-from hipjax import checkpoint, config as config_lib, logging as runlog, records
+from hipjax import checkpoint, records
+from hipjax import config as config_lib
+from hipjax import logging as runlog
 from hipjax.config import Config, ConfigError
 from hipjax.program import Program
 
@@ -151,9 +154,10 @@ def _phase(log: Callable[[str], None], text: str, timings: dict | None = None, k
     log(f"hipjax: {text}: {seconds:.1f} s")
 
 
-def memory_check(program: Program, key, available: int | None = None) -> int:
-    """Bytes of the train state, refused before any allocation when it cannot fit the device
-    (`available` bytes; default: the accelerator's limit, or the host's available memory)."""
+def memory_check(program: Program, key, available: int | None = None) -> dict:
+    """Bytes of the train state and of its replay, refused before any allocation when the state
+    cannot fit the device (`available` bytes; default: the accelerator's limit, or the host's
+    available memory)."""
     abstract = jax.eval_shape(program.init, key)
     need = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract))
     replay = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract.seeds.replay))
@@ -165,7 +169,9 @@ def memory_check(program: Program, key, available: int | None = None) -> int:
             f"the train state needs {need / 2**30:.1f} GiB ({replay / 2**30:.1f} GiB of it the replay: "
             f"replay_capacity {cfg.replay_capacity} x {len(program.train_members)} members x {cfg.seeds} seeds), "
             f"more than 80% of the {have / 2**30:.1f} GiB available; lower --replay_capacity or --seeds")
-    return need
+    stored = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract.seeds.replay.data))
+    per_member = stored // (program.config.seeds * len(program.train_members))
+    return {"state_bytes": int(need), "replay_bytes": int(replay), "replay_bytes_per_member": int(per_member)}
 
 
 def _available_host_memory() -> int | None:
@@ -206,7 +212,7 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
         with _phase(log, f"building {config.env.name} (8 members, {config.env.fidelity} physics)", timings, "build_s"):
             program = build(config)
     with _phase(log, f"initialising {config.seeds} seed(s)", timings, "init_s"):
-        memory_check(program, key)
+        timings.update(memory_check(program, key))
         state = program.init(key)
         jax.block_until_ready(state)
     mgr = checkpoint.manager(run_dir) if resume else None
@@ -253,10 +259,12 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
                     f"The last good checkpoint in {run_dir}/checkpoints is kept; lower the learning rates "
                     "or check the rewards, then resume or restart.")
             scalars = {k: v for k, v in summary.items() if k not in ("finite", "finite_by_part", "last_return")}
+            seconds = max(time.perf_counter() - t0, 1e-9)
+            ended = np.isfinite(summary["last_return"]).any()
             record = {"step": step, "env_steps": step * transitions_per_step,
-                      "env_steps_per_s": config.chunk_steps * transitions_per_step / max(time.perf_counter() - t0, 1e-9),
+                      "env_steps_per_s": config.chunk_steps * transitions_per_step / seconds,
                       **{k: np.mean(v) for k, v in scalars.items()},
-                      "last_return": np.nanmean(summary["last_return"], axis=0) if np.isfinite(summary["last_return"]).any() else None,
+                      "last_return": np.nanmean(summary["last_return"], axis=0) if ended else None,
                       "per_seed": {k: np.asarray(v).tolist() for k, v in scalars.items()}}
             if step % config.eval_every == 0 or step == config.steps:
                 t0 = time.perf_counter()
@@ -300,7 +308,7 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
 
     try:
         plot.run_figures(run_dir)
-    except Exception as err:  # noqa: BLE001 - the run is saved; a figure must not fail it
+    except Exception as err:
         print(f"warning: the run is saved, but its figures could not be drawn ({type(err).__name__}: {err}); "
               f"retry with `python -m hipjax plot {run_dir}`", file=sys.stderr)
     return Result(config=config, run_dir=run_dir, state=state, metrics=metrics_log, evaluations=evals,

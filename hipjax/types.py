@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import chex
 import jax
 from flax import struct
 
@@ -24,3 +25,9 @@ class Transition:
     terminated: jax.Array
     truncated: jax.Array
     member: jax.Array
+
+
+def check_update_batch(batch: Transition) -> None:
+    """An update batch: every leaf [N, B, ...] (N rows of one member each, B samples)."""
+    chex.assert_rank(batch.reward, 2)
+    chex.assert_tree_shape_prefix(batch, batch.reward.shape)

@@ -7,15 +7,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_batch
 
 import hipjax
+from conftest import random_batch
 from hipjax import algorithms, losses, optim
 from hipjax.agents import distral
 from hipjax.config import BaselineConfig, Config, SACConfig
 
 OBS, ACT, T, B = 5, 2, 4, 8
 TRAIN = (0, 2, 5, 7)   # member ids != rows, so routing by id is exercised
+ENV = algorithms.EnvSpec((OBS,), jnp.float32, ACT, 500)
 
 
 def _tree_equal(a, b):
@@ -121,7 +122,7 @@ def test_gradnorm_weights_under_adversarial_gradients():
     def step(state, k):
         losses = jnp.abs(jax.random.normal(k, (T,))) * jnp.array([1.0, 100.0, 1e-3, 1.0]) + 1e-6
         grads = {"kernel": norms[:, None, None] * jnp.ones((T, 3, 2)) / np.sqrt(6.0)}
-        state, metrics = optim.gradnorm_step(state, losses, grads, alpha=1.0, lr=0.5, min_weight=m)
+        state, _ = optim.gradnorm_step(state, losses, grads, alpha=1.0, lr=0.5, min_weight=m)
         return state, state.weights
 
     state, history = jax.jit(lambda s, ks: jax.lax.scan(step, s, ks))(
@@ -230,7 +231,7 @@ def batch():
 def agents():
     out = {}
     for algo in ("pcgrad", "gradnorm", "distral"):
-        a = algorithms.make(_config(algo), OBS, ACT, TRAIN)
+        a = algorithms.make(_config(algo), ENV, TRAIN)
         out[algo] = (a, jax.jit(a.init)(jax.random.PRNGKey(0)), jax.jit(a.update))
     return out
 
@@ -297,7 +298,7 @@ def test_distral_has_t_independent_copies(agents, batch):
 
 def test_distral_acting_routes_members(agents):
     algo, agent, _ = agents["distral"]
-    parts = distral.Parts(_config("distral"), OBS, ACT, TRAIN)
+    parts = distral.Distral(_config("distral"), OBS, ACT, TRAIN)
     task_policy, central_policy = jax.jit(parts.task_policy), jax.jit(parts.central_policy)
     action, _ = _act_both(algo)(agent, jax.random.PRNGKey(0))
     for member in range(8):
@@ -311,7 +312,7 @@ def test_distral_acting_routes_members(agents):
     assert not np.allclose(task_policy(other, ACT_OBS[TRAIN[1]])[0],
                            task_policy(jax.tree.map(lambda x: x[1], agent.tasks), ACT_OBS[TRAIN[1]])[0])
     central = algorithms.make(dataclasses.replace(
-        _config("distral"), baselines=BaselineConfig(distral_eval_policy="central")), OBS, ACT, TRAIN)
+        _config("distral"), baselines=BaselineConfig(distral_eval_policy="central")), ENV, TRAIN)
     action, _ = _act_both(central)(agent, jax.random.PRNGKey(0))
     np.testing.assert_allclose(action, jnp.tanh(central_policy(agent.central_params, ACT_OBS)[0]),
                                rtol=1e-5, atol=1e-6)
@@ -330,7 +331,7 @@ def test_distral_loss_options(agents, batch):
     _, agent, _ = agents["distral"]
     cfg = dataclasses.replace(_config("distral"), baselines=BaselineConfig(
         distral_kl="task_to_central", distral_regularise_actor=True))
-    plain, reg = distral.Parts(_config("distral"), OBS, ACT, TRAIN), distral.Parts(cfg, OBS, ACT, TRAIN)
+    plain, reg = distral.Distral(_config("distral"), OBS, ACT, TRAIN), distral.Distral(cfg, OBS, ACT, TRAIN)
     row = jax.tree.map(lambda x: x[0], agent.tasks)
     obs, key = batch.obs[0], jax.random.PRNGKey(3)
     m0, s0 = plain.central_policy(agent.central_params, obs)

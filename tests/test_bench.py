@@ -20,7 +20,9 @@ ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "ef
         "program, peer schedule", "compile", "seeds 1", "seeds 2")
 
 
-@pytest.fixture(scope="module")
+# Session scope: xdist may interleave this module's tests with others' on its worker, and a module
+# fixture would then be built again (minutes of compiles).
+@pytest.fixture(scope="session")
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     lines = []
@@ -94,9 +96,10 @@ def test_update_flops_are_averaged_over_the_actor_schedule(result):
     upd = result[0]["rows"]["update_ceiling"]
     actor_step, critic_only = upd["flops_by_loop_step"]               # actor and target period 2
     members = (1, 2, 5, 6)
-    algo = algorithms.make(TINY, 5, 1, members)
+    algo = algorithms.make(TINY, algorithms.EnvSpec((5,), jnp.float32, 1, 500), members)
     agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
-    batch = bench.random_batch(jax.random.PRNGKey(1), (4, TINY.batch_size), 5, 1, members)
+    batch = bench.random_batch(jax.random.PRNGKey(1), (4, TINY.batch_size), jax.ShapeDtypeStruct((5,), jnp.float32),
+                               1, members)
     traced = bench._flops(jax.jit(algo.update).lower(agent, batch, jax.random.PRNGKey(2), jnp.int32(0)).compile())
     assert critic_only < actor_step <= traced * 1.01
     assert upd["flops_per_update"] == pytest.approx((actor_step + critic_only) / 2)

@@ -2,7 +2,6 @@
 exit status 2, plots that compare runs without touching them. Nothing here compiles a program:
 the run directories are written from evaluation records, as the trainer writes them."""
 
-import json
 import os
 
 import numpy as np
@@ -10,7 +9,9 @@ import pytest
 
 import envs
 import hipjax
-from hipjax import cli, config as config_lib, logging as runlog, plot, records
+from hipjax import cli, plot, records
+from hipjax import config as config_lib
+from hipjax import logging as runlog
 
 
 def _main(capsys, *argv):
@@ -26,7 +27,7 @@ def test_help_gives_every_field_its_description_type_and_choices(capsys):
     code, text, _ = _main(capsys, "train", "--help")
     assert code == 0
     flat = " ".join(text.split())                         # argparse wraps lines
-    for name, kind, field, _ in config_lib.fields():
+    for name, _, field, _ in config_lib.fields():
         flag = "--env" if name == "env.name" else f"--{name}"
         assert f"{flag} " in flat, name
         description = " ".join(field.metadata["help"].split()[:4])
@@ -87,7 +88,7 @@ def test_usage_errors_exit_2_in_one_line_and_create_nothing(capsys, tmp_path, mo
         (("--out", str(a_file)), "is a file, not a run directory"),
     ]
     for argv, message in cases:
-        code, out, err = _main(capsys, "train", *argv)
+        code, _, err = _main(capsys, "train", *argv)
         assert code == cli.EXIT_USAGE, argv
         assert message in err and len(err.strip().splitlines()) == 1, (argv, err)
     assert sorted(os.listdir(tmp_path)) == ["a_file", "used"] and os.listdir(used) == ["config.json"]
@@ -170,5 +171,5 @@ def test_summary_prints_few_shot_and_per_member_returns_and_errors_only_with_see
     ev2 = records.evaluation_record(5000, {"returns": np.stack([returns[0], returns[0] + 2])}, split)
     two = records.summary_text(hipjax.replace(config, seeds=2), parameters={"total": 1}, evaluations=[ev2],
                                timings={}, chunks=0, run_dir="runs/x")
-    line = next(l for l in two.splitlines() if "interpolation (D,E)" in l)
+    line = next(row for row in two.splitlines() if "interpolation (D,E)" in row)
     assert line.split()[-3:] == ["36.0", "±", "1.0"]      # seeds' 35 and 37

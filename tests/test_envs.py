@@ -350,7 +350,8 @@ REWARD_ATOL = 1e-5
 def _dm_walker(xml: str | None):
     from dm_control import suite
     from dm_control.rl import control
-    from dm_control.suite import common, walker as dm_walker
+    from dm_control.suite import common
+    from dm_control.suite import walker as dm_walker
 
     if xml is None:
         return suite.load("walker", "run")

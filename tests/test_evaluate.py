@@ -8,9 +8,9 @@ import pytest
 
 import envs
 import hipjax
-from hipjax import evaluate, program as program_lib
+from hipjax import evaluate
+from hipjax.agents.hipbmdp import HiPBMDP
 from hipjax.config import ConfigError
-from hipjax.agents.hipbmdp import Parts
 from hipjax.types import Transition
 
 TRAIN = (1, 2, 5, 6)
@@ -39,7 +39,7 @@ def setup():
     config = hipjax.replace(hipjax.Config(), algo="hipbmdp", **{
         "sac.hidden": (16, 16), "sac.encoder_hidden": (16,), "hipbmdp.model_hidden": 16,
         "sac.latent_dim": 8, "hipbmdp.theta_dim": 4, "hipbmdp.psi_hidden": 8})
-    parts = Parts(config, O, A, TRAIN)
+    parts = HiPBMDP(config, O, A, TRAIN)
     agent = parts.init(jax.random.PRNGKey(0))
     return parts, agent, _trajectory(jax.random.PRNGKey(1), K), _trajectory(jax.random.PRNGKey(2), L)
 
@@ -163,9 +163,9 @@ def test_task_encoder_evaluation_refuses_episodes_that_end_inside_the_unroll(epi
                                                                 "env.episode_length": episode_length})
     if refused:
         with pytest.raises(ConfigError, match="end inside that window"):
-            program_lib._check_unroll_window(config, episode_length)
+            evaluate.check_unroll_window(config, episode_length)
     else:
-        program_lib._check_unroll_window(config, episode_length)
+        evaluate.check_unroll_window(config, episode_length)
 
 
 def test_program_evaluation_of_hipbmdp_end_to_end():
@@ -179,14 +179,15 @@ def test_program_evaluation_of_hipbmdp_end_to_end():
                                "sac.latent_dim": 8, "hipbmdp.theta_dim": 4, "hipbmdp.psi_hidden": 8,
                                "hipbmdp.model_hidden": 16, "hipbmdp.fewshot_steps": 3})
     program = hipjax.trainer.build(config)
-    parts, fam, h = program.algo.parts, program.family, config.hipbmdp
+    fam, h = program.family, config.hipbmdp
+    parts = HiPBMDP(config, fam.obs_spec.shape[0], fam.action_size, program.train_members)   # the program's modules
     state = program.init(jax.random.PRNGKey(0))
     agent = jax.tree.map(lambda x: x[0], state.seeds.agent)
 
     def reference(seed_key):
         key = jax.random.fold_in(seed_key, state.step)
         _, k_collect, _ = jax.random.split(key, 3)
-        sample = lambda obs, member, k: program.algo.act(agent, obs, member, k, False)
+        sample = lambda obs, member, k: program.algo.act(agent, obs, member, k, False, ())
         data = evaluate.collect(fam, fam.model, sample, k_collect, h.fewshot_transitions + 100)
         held = jax.tree.map(lambda x: x[h.fewshot_transitions:], data)
         encode = lambda o: parts.encode(agent.sac.encoder_params, o)
@@ -206,6 +207,6 @@ def test_program_evaluation_of_hipbmdp_end_to_end():
     split = hipjax.records.evaluation_split(fam.values, program.train_members)
     record = hipjax.records.evaluation_record(10, jax.device_get(out), split)
     assert set(record["fewshot"]["split"]) == set(split) == set(record["model_error"]["k100"])
-    np.testing.assert_allclose(record["model_error"]["k5"]["interpolation"][0],
-                               np.asarray(out["model_error_k5"][0])[:, list(split["interpolation"])].mean(-1), rtol=1e-6)
+    interpolation = np.asarray(out["model_error_k5"][0])[:, list(split["interpolation"])].mean(-1)
+    np.testing.assert_allclose(record["model_error"]["k5"]["interpolation"][0], interpolation, rtol=1e-6)
     assert np.asarray(record["theta"]).shape == (1, 8, h.theta_dim)

@@ -33,11 +33,11 @@ def _jit(fun):
 
 def _parts(algo="hipbmdp", **overrides):
     config = hipjax.replace(hipjax.Config(), algo=algo, **{**SMALL, **overrides})
-    return hipbmdp.Parts(config, obs_size=OBS, action_size=ACT, train_members=TRAIN)
+    return hipbmdp.HiPBMDP(config, obs_size=OBS, action_size=ACT, train_members=TRAIN)
 
 
 def _model_params(agent):
-    return hipbmdp.Parts._model_params(agent.sac.encoder_params, agent.psi_params, agent.dynamics_params,
+    return hipbmdp.HiPBMDP._model_params(agent.sac.encoder_params, agent.psi_params, agent.dynamics_params,
                                        agent.reward_params)
 
 
@@ -66,7 +66,7 @@ def _make_batch(key, learnable=False):
                       terminated=jnp.zeros((T, B)), truncated=jnp.zeros((T, B)), member=member)
 
 
-# -- module fixtures: one Parts per config; one compiled program for the shared agent and updates --
+# -- module fixtures: one HiPBMDP per config; one compiled program for the shared agent and updates --
 
 CONFIGS = {
     "alpha": dict(algo="hipbmdp", **{"hipbmdp.alpha_psi": ALPHA}),
@@ -206,8 +206,6 @@ def test_bisim_gradient_reaches_only_psi(parts, agent, nll_model, batch):
     models = {"alpha": _model_params(agent), "nll": nll_model, "own": _model_params(agent)}
 
     def weighted_bisim(mp, p):
-        z = p.encode(mp["encoder"], batch.obs)
-        theta = p.theta(mp["psi"], batch.member)
         return p.alpha_psi * p.bisim_loss(mp, batch, jax.random.PRNGKey(3))
 
     def reference(psi, mp, p):
@@ -331,7 +329,7 @@ def test_alpha_zero_is_nobisim(parts, compiled):
 
 def test_deepmdp_has_no_psi_and_its_model_learns(parts):
     p = parts["deepmdp"]
-    assert p.theta_dim == 0 and not p.uses_task_encoder and p.alpha_psi == 0.0
+    assert p.theta_dim == 0 and not p.task_encoder and p.alpha_psi == 0.0
     batch = _make_batch(jax.random.PRNGKey(11), learnable=True)
 
     @_jit

@@ -4,16 +4,18 @@ import dataclasses
 import json
 import os
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 import scipy.stats
 
 import envs
 import hipjax
-from hipjax import checkpoint, cli, records, replay as replay_lib, trainer as train_lib
+from hipjax import checkpoint, cli, records
+from hipjax import replay as replay_lib
+from hipjax import trainer as train_lib
 from hipjax.config import ConfigError
 from hipjax.types import Transition
 
@@ -25,7 +27,7 @@ def _transition(t, value, member):
 
 
 def test_ring_buffer_wraps_around():
-    r = replay_lib.init(2, 5, 3, 2)
+    r = replay_lib.init(2, 5, jax.ShapeDtypeStruct((3,), jnp.float32), 2)
     for i in range(7):
         r = replay_lib.add(r, _transition(2, float(i), jnp.array([4, 6], jnp.int32)))
     assert int(r.index) == 2 and int(r.size) == 5
@@ -34,7 +36,7 @@ def test_ring_buffer_wraps_around():
 
 
 def test_sampling_draws_only_each_members_own_filled_slots():
-    r = replay_lib.init(3, 16, 3, 2)
+    r = replay_lib.init(3, 16, jax.ShapeDtypeStruct((3,), jnp.float32), 2)
     for i in range(10):  # 10 of 16 slots filled; member m's value encodes m
         member = jnp.array([0, 3, 7], jnp.int32)
         r = replay_lib.add(r, _transition(3, float(i), member).replace(
@@ -51,7 +53,8 @@ def test_sampling_draws_only_each_members_own_filled_slots():
 # Trained on A, C, D (not the paper's split): B lies between trained values (interpolation),
 # E..H beyond them (extrapolation).
 TINY = hipjax.Config(
-    env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25, train_members=(0, 2, 3)), steps=40, chunk_steps=20,
+    env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25, train_members=(0, 2, 3)),
+    steps=40, chunk_steps=20,
     eval_every=20, checkpoint_every=20, warmup_steps=10, batch_size=8, replay_capacity=32, seeds=2,
     eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
 
@@ -260,21 +263,37 @@ def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tm
     assert int(resumed.state.step) == saved + 20
 
 
-def test_warmup_burst_does_warmup_steps_updates_when_warmup_ends():
+def test_warmup_burst_and_the_protocol_hooks_the_program_runs_through():
     """The original's schedule: at loop step warmup_steps, warmup_steps updates at once, then one
-    per loop step. A counter beside the real SAC agent counts the updates the program makes."""
+    per loop step. A counter beside the real SAC agent counts the updates the program makes; the
+    same wrapped algorithm checks that the program reads the replay through `sample`, and
+    carries `init_acting`'s state through `observe` into `act`."""
     config = dataclasses.replace(TINY, seeds=1, warmup_burst=True)
     program = train_lib.build(config)
     real = program.algo
+    marked = lambda replay, key, b: real.sample(replay, key, b).replace(reward=jnp.full((3, b), 7.0))
+
+    def update(agent, batch, key, step):
+        inner, metrics = real.update(agent["agent"], batch, key, step)
+        return {"agent": inner, "updates": agent["updates"] + 1,
+                "reward_seen": jnp.maximum(agent["reward_seen"], batch.reward.max())}, metrics
+
+    def act(agent, obs, member, key, deterministic, acting):
+        chex.assert_shape(acting, member.shape)            # the acting state of these members
+        return real.act(agent["agent"], obs, member, key, deterministic)
+
     program.algo = real._replace(
-        init=lambda key: {"agent": real.init(key), "updates": jnp.zeros((), jnp.int32)},
-        act=lambda agent, *args: real.act(agent["agent"], *args),
-        update=lambda agent, batch, key, step: (
-            lambda out: ({"agent": out[0], "updates": agent["updates"] + 1}, out[1]))(
-            real.update(agent["agent"], batch, key, step)))
+        init=lambda key: {"agent": real.init(key), "updates": jnp.zeros((), jnp.int32),
+                          "reward_seen": jnp.zeros(())},
+        act=act,
+        update=update, sample=marked,
+        init_acting=lambda agent, member: jnp.zeros(member.shape, jnp.int32),
+        observe=lambda agent, acting, transition: acting + (transition.member >= 0))
     state, _ = jax.jit(program._train_chunk)(jax.jit(program._init)(jax.random.PRNGKey(0)))
     # Loop steps 10..19 update: 10 at step 10 (the burst), then one at each of 11..19.
     assert int(state.seeds.agent["updates"][0]) == TINY.warmup_steps + (TINY.chunk_steps - TINY.warmup_steps - 1)
+    assert float(state.seeds.agent["reward_seen"][0]) == 7.0               # every update read `sample`'s batch
+    np.testing.assert_array_equal(np.asarray(state.seeds.acting), [[TINY.chunk_steps] * 3])   # one per step
 
 
 def test_resume_without_a_checkpoint_and_out_on_a_used_directory_are_refused(tmp_path):
@@ -285,7 +304,7 @@ def test_resume_without_a_checkpoint_and_out_on_a_used_directory_are_refused(tmp
     used = tmp_path / "used"
     used.mkdir()
     (used / "config.json").write_text(TINY.to_json())
-    with pytest.raises(ConfigError, match="already holds a run.*--resume"):
+    with pytest.raises(ConfigError, match=r"already holds a run.*--resume"):
         hipjax.train(dataclasses.replace(TINY, out=str(used)), progress=False)
     assert sorted(os.listdir(used)) == ["config.json"]
     a_file = tmp_path / "file"
@@ -309,13 +328,15 @@ def test_start_up_failures_are_usage_errors_that_leave_no_run_directory(program,
     assert not run.exists()
     # A train state bigger than the memory: its size and the fields that set it.
     key = jax.random.PRNGKey(0)
-    need = train_lib.memory_check(program, key)                   # TINY fits this machine
-    leaves = jax.tree.leaves(program.init(key))
-    assert need == sum(x.size * x.dtype.itemsize for x in leaves)
+    memory = train_lib.memory_check(program, key)                 # TINY fits this machine
+    state = program.init(key)
+    need = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state))
+    assert memory["state_bytes"] == need
+    # Per member and seed: capacity × (2 observations of 5 floats, 1 action, 4 scalars) × 4 bytes.
+    assert memory["replay_bytes_per_member"] == TINY.replay_capacity * (2 * 5 + 1 + 4) * 4
     with pytest.raises(ConfigError, match=r"replay_capacity 32 x 3 members x 2 seeds.*lower --replay_capacity"):
         train_lib.memory_check(program, key, available=need)
     # Ctrl-C while compiling says so, and that nothing was written.
-    with pytest.raises(KeyboardInterrupt):
-        with train_lib._phase(print, "compiling the training chunk"):
-            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt), train_lib._phase(print, "compiling the training chunk"):
+        raise KeyboardInterrupt
     assert "interrupted while compiling the training chunk: nothing was trained or written" in capsys.readouterr().out

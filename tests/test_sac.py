@@ -4,9 +4,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_batch
 from scipy.stats import norm
 
+from conftest import random_batch
 from hipjax import losses
 from hipjax.agents import sac
 from hipjax.config import SACConfig

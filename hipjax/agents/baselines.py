@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -28,7 +27,7 @@ from hipjax import optim
 from hipjax.agents import sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import Config
-from hipjax.types import Transition
+from hipjax.types import Transition, check_update_batch
 
 
 @struct.dataclass
@@ -38,11 +37,14 @@ class CombinedSACState:
     actor_weights: Any
 
 
-class Parts:
-    def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...]):
-        if config.algo not in ("pcgrad", "gradnorm"):
-            raise ValueError(f"baselines.Parts builds pcgrad or gradnorm, not {config.algo!r}")
-        self.kind, self.cfg, self.b = config.algo, config.sac, config.baselines
+class GradientCombinedSAC:
+    """Multi-task SAC whose per-task gradients are combined by `combiner` (pcgrad, gradnorm)."""
+
+    def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...],
+                 combiner: str):
+        if combiner not in ("pcgrad", "gradnorm"):
+            raise ValueError(f"the combiner is pcgrad or gradnorm, not {combiner!r}")
+        self.kind, self.cfg, self.b = combiner, config.sac, config.baselines
         self.obs_size, self.action_size = obs_size, action_size
         self.train_members = tuple(train_members)
         self.num_tasks = len(self.train_members)
@@ -73,8 +75,7 @@ class Parts:
     # -- update ---------------------------------------------------------------------------------
     def update(self, agent: CombinedSACState, batch: Transition, key: jax.Array,
                step: jax.Array) -> tuple[CombinedSACState, dict]:
-        chex.assert_rank(batch.reward, 2)
-        chex.assert_tree_shape_prefix(batch, batch.reward.shape)
+        check_update_batch(batch)
         t = batch.reward.shape[0]
         if self.kind == "gradnorm" and t != self.num_tasks:
             raise ValueError(f"gradnorm needs the [T={self.num_tasks}, B] batch of update='joint', got T={t}")
@@ -124,7 +125,9 @@ class Parts:
         return s, weights, metrics
 
 
-def algorithm(config: Config, obs_size: int, action_size: int, train_members) -> Algorithm:
-    parts = Parts(config, obs_size, action_size, train_members)
-    # No model parts (φ, ψ, T, R): `parts` stays None so evaluations skip the few-shot ones.
-    return Algorithm(name=config.algo, init=parts.init, act=parts.act, update=parts.update)
+def algorithm(config: Config, env, train_members, combiner: str) -> Algorithm:
+    """The registry's builder of pcgrad and gradnorm."""
+    agent = GradientCombinedSAC(config, env.obs_shape[-1], env.action_size, train_members, combiner)
+    return Algorithm(init=agent.init, update=agent.update,
+                     act=lambda state, obs, member, key, deterministic, acting=(): agent.act(
+                         state, obs, member, key, deterministic))

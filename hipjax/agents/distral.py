@@ -50,8 +50,9 @@ from hipjax import losses
 from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import Config
+from hipjax.optim import gradient_step
 from hipjax.schedule import periodic
-from hipjax.types import Transition
+from hipjax.types import Transition, check_update_batch
 
 NUM_IDS = len(envs.MEMBERS)
 
@@ -90,7 +91,9 @@ class DistralState:
     central_opt_state: Any
 
 
-class Parts:
+class Distral:
+    """The task SACs, π0 and their losses for one config."""
+
     def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...]):
         self.cfg, self.b = config.sac, config.baselines
         self.obs_size, self.action_size = obs_size, action_size
@@ -199,8 +202,7 @@ class Parts:
     # -- update ---------------------------------------------------------------------------------
     def update(self, agent: DistralState, batch: Transition, key: jax.Array,
                step: jax.Array) -> tuple[DistralState, dict]:
-        chex.assert_rank(batch.reward, 2)
-        chex.assert_tree_shape_prefix(batch, batch.reward.shape)
+        check_update_batch(batch)
         n = batch.reward.shape[0]
         rows = jnp.maximum(jnp.asarray(self.row_of_member)[batch.member[:, 0]], 0)   # [N]
         key, k_shared = jax.random.split(key)
@@ -216,9 +218,7 @@ class Parts:
         grad = jax.tree.map(lambda g: jnp.mean(g, axis=0), distill_grads)
 
         def step_central(args):
-            params, opt_state = args
-            upd, opt_state = self.central_opt.update(grad, opt_state, params)
-            return optax.apply_updates(params, upd), opt_state
+            return gradient_step(self.central_opt, grad, args[1], args[0])
 
         # π0 steps with the task actors (mtrl steps it in each task's actor step).
         central, central_opt_state = jax.lax.cond(
@@ -228,7 +228,9 @@ class Parts:
         return agent, jax.tree.map(lambda x: jnp.mean(x).astype(jnp.float32), metrics)
 
 
-def algorithm(config: Config, obs_size: int, action_size: int, train_members) -> Algorithm:
-    parts = Parts(config, obs_size, action_size, train_members)
-    # No model parts (φ, ψ, T, R): `parts` stays None so evaluations skip the few-shot ones.
-    return Algorithm(name=config.algo, init=parts.init, act=parts.act, update=parts.update)
+def algorithm(config: Config, env, train_members) -> Algorithm:
+    """The registry's builder."""
+    agent = Distral(config, env.obs_shape[-1], env.action_size, train_members)
+    return Algorithm(init=agent.init, update=agent.update,
+                     act=lambda state, obs, member, key, deterministic, acting=(): agent.act(
+                         state, obs, member, key, deterministic))

@@ -13,21 +13,22 @@ SAC-AE/mtrl: two Adam states for one set of parameters.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
-import chex
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
 import envs
-from hipjax import losses
+from hipjax import algorithms, evaluate, losses
 from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import Config, ConfigError
-from hipjax.networks import GaussianDynamics, MLP, TaskEncoder
-from hipjax.types import Transition
+from hipjax.networks import MLP, GaussianDynamics, TaskEncoder
+from hipjax.optim import gradient_step
+from hipjax.types import Transition, check_update_batch
 
 NUM_IDS = len(envs.MEMBERS)
 
@@ -39,9 +40,9 @@ ALPHA_PSI_DEFAULT = 0.01
 
 
 def alpha_psi(config: Config) -> float:
-    """The task-bisimulation weight of a run: 0 for nobisim, else `hipbmdp.alpha_psi` or the family's."""
-    if config.algo == "hipbmdp_nobisim":
-        return 0.0
+    """The task-bisimulation weight of a run: `hipbmdp.alpha_psi` (0 for the nobisim variant) or
+    the family's."""
+    config = algorithms.resolved(config)
     if config.hipbmdp.alpha_psi is not None:
         return float(config.hipbmdp.alpha_psi)
     return family_value(ALPHA_PSI, config.env.name, ALPHA_PSI_DEFAULT)
@@ -60,10 +61,12 @@ def _norm(tree) -> jax.Array:
     return jnp.sqrt(sum(jnp.sum(x ** 2) for x in jax.tree.leaves(tree)))
 
 
-class Parts:
-    """The modules and optimisers of one config; pure functions of explicit parameters."""
+class HiPBMDP:
+    """HiP-BMDP's modules and optimisers for one config (φ, ψ, T, R and the SAC parts), as pure
+    functions of explicit parameters; `task_encoder=False` is DeepMDP."""
 
     def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...]):
+        config = algorithms.resolved(config)     # deepmdp: no ψ; nobisim: α_ψ = 0
         h = config.hipbmdp
         self.config, self.h, self.sac_cfg = config, h, config.sac
         if config.sac.encoder == "none":
@@ -72,9 +75,9 @@ class Parts:
         self.obs_size, self.action_size = obs_size, action_size
         self.latent_dim = config.sac.latent_dim
         self.train_members = tuple(train_members)
-        self.uses_task_encoder = config.algo != "deepmdp"
-        self.theta_dim = h.theta_dim if self.uses_task_encoder else 0
-        self.alpha_psi = alpha_psi(config) if self.uses_task_encoder else 0.0
+        self.task_encoder = h.task_encoder
+        self.theta_dim = h.theta_dim if self.task_encoder else 0
+        self.alpha_psi = alpha_psi(config) if self.task_encoder else 0.0
         if self.alpha_psi > 0 and len(self.train_members) < 2:
             raise ConfigError(f"{config.algo}: the task-bisimulation loss pairs two different training "
                              f"members, but env.train_members has {len(self.train_members)}; train on "
@@ -90,7 +93,7 @@ class Parts:
         z, a = jnp.zeros((1, self.latent_dim)), jnp.zeros((1, self.action_size))
         theta = jnp.zeros((1, self.theta_dim))
         sac_state = sac.init(k_sac, self.obs_size, self.action_size, self.sac_cfg, context_size=self.theta_dim)
-        psi_params = self.psi.init(k_psi, jnp.zeros((1,), jnp.int32)) if self.uses_task_encoder else {}
+        psi_params = self.psi.init(k_psi, jnp.zeros((1,), jnp.int32)) if self.task_encoder else {}
         dynamics_params = self.dynamics.init(k_dyn, z, a, theta)
         reward_params = self.reward.init(k_rew, jnp.concatenate([z, theta], -1))
         model_params = self._model_params(sac_state.encoder_params, psi_params, dynamics_params, reward_params)
@@ -110,7 +113,7 @@ class Parts:
 
     # -- θ ----------------------------------------------------------------------------------
     def theta(self, psi_params, member: jax.Array) -> jax.Array:
-        if not self.uses_task_encoder:
+        if not self.task_encoder:
             return jnp.zeros(member.shape + (0,), jnp.float32)
         return self.psi.apply(psi_params, member)
 
@@ -163,7 +166,7 @@ class Parts:
     def model_losses(self, model_params, batch: Transition, key, sac_state=None) -> tuple[jax.Array, dict]:
         """The whole model objective: fit_losses + α_ψ·L_bisim."""
         total, metrics = self.fit_losses(model_params, batch)
-        if self.uses_task_encoder:
+        if self.task_encoder:
             bisim = self.bisim_loss(model_params, batch, key, sac_state)
             total = total + self.alpha_psi * bisim
             metrics["bisim_loss"] = bisim
@@ -190,7 +193,8 @@ class Parts:
             # eq. 3's T(s, π(s), ψ(I)): each pair member's deterministic policy action.
             if sac_state is None:
                 raise ValueError("hipbmdp.w2_action='policy' needs the SAC state for π")
-            policy = lambda z, th: jax.lax.stop_gradient(jnp.tanh(sac._networks(self.sac_cfg, self.action_size)[0].apply(
+            actor = sac._networks(self.sac_cfg, self.action_size)[0]
+            policy = lambda z, th: jax.lax.stop_gradient(jnp.tanh(actor.apply(
                 sac_state.actor_params, jnp.concatenate([z, jax.lax.stop_gradient(th)], -1))[0]))
             a1, a2 = policy(z, theta), policy(z2, theta2)
         m1, s1 = dyn(z, a1, jax.lax.stop_gradient(theta))
@@ -206,7 +210,7 @@ class Parts:
         and the bisimulation parts to report the bisimulation term's share of it."""
         model_params = self.model_params(agent)
         (_, metrics), grads = jax.value_and_grad(self.fit_losses, has_aux=True)(model_params, batch)
-        if self.uses_task_encoder:
+        if self.task_encoder:
             bisim_of_psi = lambda psi: self.bisim_loss({**model_params, "psi": psi}, batch, key, agent.sac)
             bisim, g_bisim = jax.value_and_grad(bisim_of_psi)(model_params["psi"])
             g_bisim = jax.tree.map(lambda g: self.alpha_psi * g, g_bisim)
@@ -214,12 +218,12 @@ class Parts:
             metrics["bisim_loss"] = bisim
             metrics["psi_grad_share_bisim"] = bisim_norm / jnp.maximum(fit_norm + bisim_norm, 1e-12)
             grads["psi"] = jax.tree.map(jnp.add, grads["psi"], g_bisim)
-        updates, model_opt_state = self.model_opt.update(grads, agent.model_opt_state)
-        if self.uses_task_encoder and self.h.freeze_psi:
-            # No step at all (the original skips ψ's optimiser), not a zero gradient: Adam's
-            # moments would still move ψ.
-            updates["psi"] = jax.tree.map(jnp.zeros_like, updates["psi"])
-        model_params = optax.apply_updates(model_params, updates)
+        # A frozen ψ takes no step at all (the original skips ψ's optimiser), not a zero gradient:
+        # Adam's moments would still move ψ.
+        freeze = lambda updates: {**updates, "psi": jax.tree.map(jnp.zeros_like, updates["psi"])}
+        model_params, model_opt_state = gradient_step(
+            self.model_opt, grads, agent.model_opt_state, model_params,
+            edit_updates=freeze if self.task_encoder and self.h.freeze_psi else None)
         agent = agent.replace(sac=agent.sac.replace(encoder_params=model_params["encoder"]),
                               psi_params=model_params["psi"], dynamics_params=model_params["dynamics"],
                               reward_params=model_params["reward"], model_opt_state=model_opt_state)
@@ -227,7 +231,7 @@ class Parts:
 
     # -- the update ---------------------------------------------------------------------------
     def update(self, agent: HiPBMDPState, batch: Transition, key, step) -> tuple[HiPBMDPState, dict]:
-        chex.assert_rank(batch.reward, 2)
+        check_update_batch(batch)
         k_critic, k_actor, k_model = jax.random.split(key, 3)
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
         theta = self.theta(agent.psi_params, flat.member)
@@ -243,8 +247,14 @@ class Parts:
         return agent, jax.tree.map(lambda x: x.astype(jnp.float32), metrics)
 
 
-def algorithm(config: Config, obs_size: int, action_size: int, train_members) -> Algorithm:
-    parts = Parts(config, obs_size, action_size, train_members)
-    return Algorithm(name=config.algo, init=parts.init,
-                     act=lambda agent, obs, member, key, deterministic: parts.act(agent, obs, member, key, deterministic),
-                     update=parts.update, parts=parts)
+def algorithm(config: Config, env, train_members) -> Algorithm:
+    """The registry's builder (hipbmdp and its variants). With ψ, held-out members adapt before
+    their evaluation: few-shot θ (`evaluate.fewshot_theta`)."""
+    model = HiPBMDP(config, env.obs_shape[-1], env.action_size, train_members)
+    adapt = None
+    if model.task_encoder:
+        evaluate.check_unroll_window(config, env.episode_length)
+        adapt = functools.partial(evaluate.fewshot_theta, model)
+    return Algorithm(init=model.init, update=model.update, adapt=adapt,
+                     act=lambda agent, obs, member, key, deterministic, acting=(): model.act(
+                         agent, obs, member, key, deterministic))

@@ -11,7 +11,8 @@ gradient stopped) to φ(o).
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import chex
 import jax
@@ -20,10 +21,12 @@ import optax
 from flax import struct
 
 from hipjax import losses
-from hipjax.schedule import cond_or_zero_metrics, periodic
+from hipjax.algorithms import Algorithm
 from hipjax.config import SACConfig
 from hipjax.networks import StateEncoder, TanhGaussianActor, TwinCritic
-from hipjax.types import Transition
+from hipjax.optim import gradient_step
+from hipjax.schedule import cond_or_zero_metrics, periodic
+from hipjax.types import Transition, check_update_batch
 
 
 @struct.dataclass
@@ -179,12 +182,13 @@ def actor_metrics(actor_loss: jax.Array, log_alpha: jax.Array, log_prob: jax.Arr
 def apply_critic_grads(agent: SACState, cfg: SACConfig, grads, encoder_grads=None) -> SACState:
     """One Adam step of the critic, and of the encoder where `encoder_grads` is given."""
     _, critic_opt, _ = _optimizers(cfg)
-    updates, opt_state = critic_opt.update(grads, agent.critic_opt_state, agent.critic_params)
-    agent = agent.replace(critic_params=optax.apply_updates(agent.critic_params, updates), critic_opt_state=opt_state)
+    params, opt_state = gradient_step(critic_opt, grads, agent.critic_opt_state, agent.critic_params)
+    agent = agent.replace(critic_params=params, critic_opt_state=opt_state)
     if encoder_grads is None:
         return agent
-    updates, opt_state = _encoder_optimizer(cfg).update(encoder_grads, agent.encoder_opt_state, agent.encoder_params)
-    return agent.replace(encoder_params=optax.apply_updates(agent.encoder_params, updates), encoder_opt_state=opt_state)
+    params, opt_state = gradient_step(_encoder_optimizer(cfg), encoder_grads, agent.encoder_opt_state,
+                                      agent.encoder_params)
+    return agent.replace(encoder_params=params, encoder_opt_state=opt_state)
 
 
 def critic_step(agent: SACState, cfg: SACConfig, obs, action, reward, terminated, next_obs, key,
@@ -201,11 +205,11 @@ def critic_step(agent: SACState, cfg: SACConfig, obs, action, reward, terminated
 def apply_actor_and_alpha_grads(agent: SACState, cfg: SACConfig, actor_grads, log_prob: jax.Array) -> SACState:
     """One Adam step of the actor on `actor_grads` and of the temperature on its loss at `log_prob`."""
     actor_opt, _, alpha_opt = _optimizers(cfg)
-    updates, actor_opt_state = actor_opt.update(actor_grads, agent.actor_opt_state, agent.actor_params)
+    actor_params, actor_opt_state = gradient_step(actor_opt, actor_grads, agent.actor_opt_state, agent.actor_params)
     alpha_grad = jax.grad(alpha_loss_fn)(agent.log_alpha, log_prob, -float(agent.action_size))
-    alpha_update, alpha_opt_state = alpha_opt.update(alpha_grad, agent.alpha_opt_state, agent.log_alpha)
-    return agent.replace(actor_params=optax.apply_updates(agent.actor_params, updates), actor_opt_state=actor_opt_state,
-                         log_alpha=optax.apply_updates(agent.log_alpha, alpha_update), alpha_opt_state=alpha_opt_state)
+    log_alpha, alpha_opt_state = gradient_step(alpha_opt, alpha_grad, agent.alpha_opt_state, agent.log_alpha)
+    return agent.replace(actor_params=actor_params, actor_opt_state=actor_opt_state,
+                         log_alpha=log_alpha, alpha_opt_state=alpha_opt_state)
 
 
 def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array, key: jax.Array,
@@ -236,8 +240,7 @@ def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
     """Critic step, then (on periodic loop steps) actor + temperature and target steps, in the
     original's order: the actor sees the critic just updated. Batch leaves are [T, B, ...];
     `step` is the loop step (int32 scalar; the original's `step % actor_update_freq`)."""
-    chex.assert_rank(batch.reward, 2)
-    chex.assert_tree_shape_prefix(batch, batch.reward.shape)
+    check_update_batch(batch)
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
     critic_key, actor_key = jax.random.split(key)
     agent, critic_loss, q_mean = critic_step(agent, cfg, flat.obs, flat.action, flat.reward, flat.terminated,
@@ -248,3 +251,12 @@ def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
     metrics = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(agent.log_alpha),
                **actor_step_metrics}
     return agent, jax.tree.map(lambda x: x.astype(jnp.float32), metrics)
+
+
+def algorithm(config, env, train_members) -> Algorithm:
+    """The registry's builder: SAC on the flat observation of `env` (an algorithms.EnvSpec)."""
+    cfg = config.sac
+    return Algorithm(
+        init=lambda key: init(key, env.obs_shape[-1], env.action_size, cfg),
+        act=lambda agent, obs, member, key, deterministic, acting=(): act(agent, cfg, obs, key, deterministic),
+        update=lambda agent, batch, key, step: update(agent, cfg, batch, key, step))

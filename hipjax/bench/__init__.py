@@ -1,0 +1,50 @@
+"""`python -m hipjax bench`: where a training run's time goes, measured in one process.
+
+    python -m hipjax bench --env walker_run_v1 --algo sac [--steps N] [--quick] [--no_peer]
+
+K = the loop steps of one measurement (`--steps`, default the config's chunk_steps); the
+program is built with chunk_steps = K, one seed (the `seeds` rows cover 1, 2, 4, 8 seeds) and
+a warm-up of at most K/2 loop steps, so every chunk after the first is all updates. Every
+timed call comes after a warm-up call (compile excluded); all samples are kept in the JSON.
+
+This machine's speed drifts by tens of percent over minutes, so each ratio is taken between
+calls made next to each other: the simulation, update and program rows are timed in
+interleaved rounds (one call of each per round), and the peer's training epochs alternate with
+chunks of our program (timed from Brax's progress callback, which its own epoch clock
+excludes). A ratio row reports the median over rounds (or epoch pairs) of the per-round ratio;
+a rate row reports its best call.
+
+- simulation ceiling: the batched family step of the training members alone, random actions,
+  K steps in one jitted `lax.scan`.
+- update ceiling: `program.algo.update` alone, on a fixed random batch of the shape the
+  program passes ([T, B] for update="joint", [1, B] for "per_task"), K * updates-per-loop-step
+  updates in one scan.
+- matmul ceiling: float32 GFLOP/s of jitted [N, in] @ [in, out] matmuls for every Dense kernel
+  shape of the agent (N = the update's rows), combined weighted by each shape's FLOPs; the
+  update's FLOPs from XLA's cost analysis, and achieved update GFLOP/s over that ceiling.
+- program: `program.train_chunk` (compiled ahead of time), loop steps * T / s and updates/s.
+- efficiency: (simulation seconds + update seconds) / program seconds for the same work, per
+  round.
+- peer: Brax's SAC on the same family (Playground's domain-randomisation wrapper holding our
+  stacked training-member model), same envs, batch rows, updates per env step, widths, action
+  repeat and episode length; program/peer per pair of a Brax epoch and the chunk right after it.
+- program, peer schedule (SAC): the program with actor, temperature and target stepped on every
+  update, as Brax's SAC does, instead of the paper's every second loop step: the same FLOPs as
+  the peer, so program/peer is reported both ways.
+- compile: chunk and evaluation compile seconds (`Program.compiled`).
+- seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed-chunk.
+
+No assertion on speed anywhere: targets are printed as PASS/MISS.
+"""
+
+from __future__ import annotations
+
+from hipjax.bench.measure import _flops, bench_config, random_batch, update_batch_shape, updates_per_loop_step
+from hipjax.bench.peer import _brax_device_put_replicated, peer_rates
+from hipjax.bench.report import markdown, text_table, write
+from hipjax.bench.suite import DEFAULT_OUT, run
+from hipjax.bench.timing import interleaved, timer
+
+__all__ = ["DEFAULT_OUT", "_brax_device_put_replicated", "_flops", "bench_config", "interleaved", "markdown",
+           "peer_rates", "random_batch", "run", "text_table", "timer", "update_batch_shape",
+           "updates_per_loop_step", "write"]

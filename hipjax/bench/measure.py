@@ -1,0 +1,215 @@
+"""The rows measured on our program: the simulation and update ceilings, the matmul ceiling
+from XLA's FLOP counts, the whole program."""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hipjax import config as config_lib
+from hipjax.bench.timing import Timer, timer
+from hipjax.config import Config, ConfigError
+from hipjax.program import Program
+from hipjax.types import Transition
+
+MATMUL_FLOPS_PER_CALL = 1e10    # work per timed matmul call (~50-100 ms on a CPU core pair)
+
+
+def _flops(compiled) -> float | None:
+    """'flops' of a compiled executable's cost analysis (a dict, or a list of dicts in older JAX)."""
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:
+        return None
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else None
+    if not cost or "flops" not in cost:
+        return None
+    flops = float(cost["flops"])
+    return flops if flops > 0 else None
+
+
+def bench_config(config: Config, steps: int | None = None) -> Config:
+    """The config the bench builds: chunk_steps = K, one seed, warm-up inside the first chunk."""
+    k = int(steps or config.chunk_steps)
+    if k < 1:
+        raise ConfigError(f"--steps must be >= 1, got {k}")
+    warmup = max(1, min(config.warmup_steps, k // 2))
+    return config_lib.replace(config, chunk_steps=k, steps=k, eval_every=k, checkpoint_every=k,
+                              warmup_steps=warmup, seeds=1)
+
+
+def updates_per_loop_step(config: Config, members: int) -> int:
+    return config.updates_per_step * (1 if config.update == "joint" else members)
+
+
+def update_batch_shape(config: Config, members: int) -> tuple[int, int]:
+    """The [T, B] of one `algo.update` call as the program makes it."""
+    return (members if config.update == "joint" else 1, config.batch_size)
+
+
+def random_batch(key, shape, obs_spec: jax.ShapeDtypeStruct, action_size: int, members) -> Transition:
+    """A [T, B] batch of random transitions whose observations follow `obs_spec`."""
+    k_obs, k_act, k_rew, k_next = jax.random.split(key, 4)
+    t, b = shape
+    obs_shape = (t, b, *obs_spec.shape)
+    member = jnp.broadcast_to(jnp.asarray(members[:t], jnp.int32)[:, None], (t, b))
+    return Transition(obs=jax.random.normal(k_obs, obs_shape).astype(obs_spec.dtype),
+                      action=jax.random.uniform(k_act, (t, b, action_size), minval=-1.0, maxval=1.0),
+                      reward=jax.random.normal(k_rew, (t, b)),
+                      next_obs=jax.random.normal(k_next, obs_shape).astype(obs_spec.dtype),
+                      terminated=jnp.zeros((t, b)), truncated=jnp.zeros((t, b)), member=member)
+
+
+def kernel_shapes(agent) -> dict[tuple[int, int], int]:
+    """Distinct 2-D Dense kernel shapes (in, out) in the agent's pytree, with their counts
+    (parameters, targets and optimiser moments alike, so counts stay proportional to use)."""
+    shapes: dict[tuple[int, int], int] = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(agent)[0]:
+        last = path[-1] if path else None
+        name = getattr(last, "key", getattr(last, "name", None))
+        if name == "kernel" and getattr(leaf, "ndim", 0) == 2:
+            shape = tuple(int(d) for d in leaf.shape)
+            shapes[shape] = shapes.get(shape, 0) + 1
+    return shapes
+
+
+# -- rows -----------------------------------------------------------------------------------------
+def simulation_timer(program: Program, k: int, key) -> Timer:
+    """K batched family steps of the training members, random actions, in one jitted scan."""
+    fam, model = program.family, program.train_model
+    t = len(program.train_members)
+    k_reset, k_run = jax.random.split(key)
+    # Jitted: run eagerly, MJX's reset compiles op by op (hundreds of tiny compiles).
+    state = jax.jit(lambda kk: fam.reset_members(model, kk, program.train_members))(k_reset)
+
+    @jax.jit
+    def run(carry):
+        state, key = carry
+        key, sub = jax.random.split(key)
+
+        def body(s, k_step):
+            action = jax.random.uniform(k_step, (t, fam.action_size), minval=-1.0, maxval=1.0)
+            return fam.step_members(model, s, action), None
+
+        state, _ = jax.lax.scan(body, state, jax.random.split(sub, k))
+        return state, key
+
+    return timer(run, (state, k_run))
+
+
+def schedule_flops(algo, cfg: Config, agent, batch, key) -> tuple[float | None, str, list]:
+    """XLA's FLOPs of one update, averaged over the periodic actor/target schedule. With the
+    loop step traced, cost analysis counts each cond's larger branch (an actor step on every
+    update); with it a constant, XLA drops the branch not taken, so each step of one period
+    is compiled and counted on its own. Returns (mean, how, the count of each loop step)."""
+    period = math.lcm(cfg.sac.actor_update_period, cfg.sac.target_update_period)
+    if period > 8:
+        traced = _flops(jax.jit(algo.update).lower(agent, batch, key, jnp.int32(0)).compile())
+        return traced, "XLA, every cond's larger branch", []
+    at_step = lambda s: jax.jit(lambda a, b, k: algo.update(a, b, k, jnp.int32(s)))
+    counts = [_flops(at_step(s).lower(agent, batch, key).compile()) for s in range(period)]
+    if any(c is None for c in counts):
+        return None, "no XLA cost analysis", counts
+    return sum(counts) / period, f"XLA, mean over the {period} loop steps of the actor/target schedule", counts
+
+
+def update_timer(program: Program, n_updates: int, key) -> tuple[Timer, dict]:
+    """n_updates of `algo.update` alone in one scan; with the batch shape, FLOPs and kernels."""
+    cfg, fam, algo = program.config, program.family, program.algo
+    t = len(program.train_members)
+    shape = update_batch_shape(cfg, t)
+    per_loop_step = updates_per_loop_step(cfg, t)
+    k_agent, k_batch, k_run = jax.random.split(key, 3)
+    agent = jax.jit(algo.init)(k_agent)
+    batch = random_batch(k_batch, shape, fam.obs_spec, fam.action_size, program.train_members)
+
+    flops, flops_note, flops_by_step = schedule_flops(algo, cfg, agent, batch, k_run)
+
+    @functools.partial(jax.jit, donate_argnums=0)
+    def run(carry, batch):
+        agent, key = carry
+        key, sub = jax.random.split(key)
+        # The program's loop steps: per_loop_step updates at each, so the periodic actor and
+        # target steps come as often as in training.
+        loop_steps = jnp.arange(n_updates, dtype=jnp.int32) // per_loop_step
+        agent, _metrics = jax.lax.scan(lambda a, xs: algo.update(a, batch, *xs), agent,
+                                      (jax.random.split(sub, n_updates), loop_steps))
+        return agent, key
+
+    info = {"updates": n_updates, "batch_shape": list(shape), "flops_per_update": flops, "flops_note": flops_note,
+            "flops_by_loop_step": flops_by_step,
+            "kernel_shapes": kernel_shapes(agent)}
+    return timer(lambda c: run(c, batch), (agent, k_run)), info
+
+
+def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, key) -> dict:
+    """Per kernel shape (in, out): GFLOP/s of [rows, in] @ [in, out] float32, R products per
+    jitted call (each on one of 4 distinct inputs, so nothing is loop-invariant). Combined:
+    total FLOPs / total time of one product per kernel occurrence at the measured rates."""
+    per_shape = []
+    for (din, dout), count in sorted(shapes.items()):
+        k_x, k_w, key = jax.random.split(key, 3)
+        xs = jax.random.normal(k_x, (4, rows, din), jnp.float32)
+        w = jax.random.normal(k_w, (din, dout), jnp.float32) / math.sqrt(din)
+        flops_one = 2.0 * rows * din * dout
+        r = int(min(20_000, max(4, math.ceil(MATMUL_FLOPS_PER_CALL / flops_one))))
+
+        @jax.jit
+        def run(acc, xs=xs, w=w, r=r):
+            def body(acc, i):
+                x = jax.lax.dynamic_index_in_dim(xs, i % xs.shape[0], keepdims=False)
+                return acc + jnp.dot(x, w, precision=jax.lax.Precision.DEFAULT), None
+
+            acc, _ = jax.lax.scan(body, acc, jnp.arange(r))
+            return acc
+
+        call = timer(run, jnp.zeros((rows, dout), jnp.float32))
+        samples = [call() for _ in range(repeats)]
+        per_shape.append({"in": din, "out": dout, "count": count, "products_per_call": r,
+                          "gflops": r * flops_one / min(samples) / 1e9, "seconds": samples})
+    work = sum(s["count"] * 2.0 * rows * s["in"] * s["out"] for s in per_shape)
+    seconds = sum(s["count"] * 2.0 * rows * s["in"] * s["out"] / (s["gflops"] * 1e9) for s in per_shape)
+    return {"gflops": work / seconds / 1e9 if seconds else float("nan"),
+            "peak_gflops": max((s["gflops"] for s in per_shape), default=float("nan")),
+            "rows": rows, "shapes": per_shape}
+
+
+def program_timer(program: Program, key, *, with_eval_compile: bool) -> tuple[Timer, dict]:
+    """Compiles the chunk (and the evaluation if asked) and runs one warm-up chunk; each timed
+    chunk after it must be all updates (checked)."""
+    k = program.config.chunk_steps
+    state = program.init(key)
+    jax.block_until_ready(state)
+    if with_eval_compile:
+        chunk, _, compile_times = program.compiled(state)
+    else:
+        t0 = time.perf_counter()
+        chunk = program.train_chunk.lower(state).compile()
+        compile_times = {"compile_chunk_s": time.perf_counter() - t0}
+    timed = [False]
+
+    def call(state):
+        state, summary = chunk(state)
+        seen = np.asarray(jax.device_get(summary["updates"]))
+        if timed[0] and not np.all(seen == k):
+            raise RuntimeError(f"bench: a timed chunk was not all updates ({seen} of {k} loop steps); "
+                               "warmup_steps must end inside the first chunk")
+        timed[0] = True
+        return state
+
+    return timer(call, state), compile_times
+
+
+def program_rates(program: Program, samples: list[float]) -> dict:
+    cfg = program.config
+    k, t = cfg.chunk_steps, len(program.train_members)
+    best = min(samples)
+    return {"seeds": cfg.seeds, "env_steps_per_s": cfg.seeds * k * t / best,
+            "updates_per_s": cfg.seeds * k * updates_per_loop_step(cfg, t) / best, "seconds": samples,
+            "seconds_per_seed": best / cfg.seeds}

@@ -1,0 +1,125 @@
+"""The Brax SAC peer on the same family and work, with its JAX-compatibility shim contained in
+`_brax_device_put_replicated` (entered for the peer's run only)."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import itertools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hipjax.bench.measure import update_batch_shape, updates_per_loop_step
+from hipjax.bench.timing import Timer
+from hipjax.program import Program
+
+
+@contextlib.contextmanager
+def _brax_device_put_replicated():
+    """Brax 0.14.2 calls `jax.device_put_replicated`, which JAX >= 0.10 no longer has
+    (google/brax#671, open upstream). For the peer run only, it becomes a `jax.device_put` of
+    stacked copies over a mesh whose axis is named 'i' - Brax's pmap axis name; another name
+    makes Brax's evaluator recompile at every evaluation (shared/PITFALLS.md)."""
+
+    def device_put_replicated(x, devices):
+        devices = list(devices)
+        mesh = jax.sharding.Mesh(np.array(devices), ("i",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("i"))
+        return jax.tree.map(lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+    sentinel = object()
+    old = vars(jax).get("device_put_replicated", sentinel)
+    jax.device_put_replicated = device_put_replicated
+    try:
+        yield
+    finally:
+        if old is sentinel:
+            del jax.device_put_replicated
+        else:
+            jax.device_put_replicated = old
+
+
+def peer_settings(program: Program) -> dict:
+    """Brax SAC arguments that give it our work per env step."""
+    cfg, fam = program.config, program.family
+    t = len(program.train_members)
+    rows = update_batch_shape(cfg, t)
+    return {
+        "num_envs": t, "num_eval_envs": t,
+        "batch_size": rows[0] * rows[1],
+        "grad_updates_per_step": updates_per_loop_step(cfg, t),
+        "hidden_layer_sizes": tuple(cfg.sac.hidden),
+        "action_repeat": fam.action_repeat,
+        # Brax's EpisodeWrapper counts physics control steps (+action_repeat per agent step).
+        "episode_length": fam.episode_length * fam.action_repeat,
+        "min_replay_size": t * cfg.warmup_steps,
+        "max_replay_size": t * cfg.replay_capacity,
+        "learning_rate": cfg.sac.critic_lr, "discounting": cfg.sac.discount, "tau": cfg.sac.critic_tau,
+    }
+
+
+def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None = None) -> dict:
+    """Brax's SAC for repeats + 1 epochs of K loop steps (the first includes its compile). After
+    each epoch, Brax's progress callback times one call of each `beside` timer (our chunks), so
+    that every timed Brax epoch has a chunk of ours right after it, under the same machine speed;
+    Brax's epoch clock excludes the callback."""
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac_train
+    from mujoco_playground._src import wrapper
+
+    cfg, fam = program.config, program.family
+    k = cfg.chunk_steps
+    s = peer_settings(program)
+    t, ar = s["num_envs"], s["action_repeat"]
+    epochs = repeats + 1                                   # the first includes Brax's compile
+    prefill_env_steps = -(-s["min_replay_size"] // t) * t * ar
+    num_timesteps = prefill_env_steps + epochs * k * t * ar
+    model, axes = program.train_model, fam.model_axes
+    points = []
+    beside = beside or {}
+
+    def progress(step, metrics):
+        point = {"step": int(step), "walltime": float(metrics.get("training/walltime", float("nan"))),
+                 "sps": float(metrics.get("training/sps", float("nan")))}
+        if step > 0:
+            point["beside_s"] = {name: call() for name, call in beside.items()}
+        points.append(point)
+
+    t0 = time.perf_counter()
+    with _brax_device_put_replicated():
+        sac_train.train(
+            environment=fam._task, num_timesteps=num_timesteps, episode_length=s["episode_length"],
+            wrap_env_fn=wrapper.wrap_for_brax_training, action_repeat=ar, num_envs=t,
+            num_eval_envs=s["num_eval_envs"], learning_rate=s["learning_rate"],
+            discounting=s["discounting"], seed=cfg.seed, batch_size=s["batch_size"],
+            num_evals=epochs + 1, normalize_observations=False, tau=s["tau"],
+            min_replay_size=s["min_replay_size"], max_replay_size=s["max_replay_size"],
+            grad_updates_per_step=s["grad_updates_per_step"], deterministic_eval=True,
+            network_factory=functools.partial(sac_networks.make_sac_networks,
+                                              hidden_layer_sizes=s["hidden_layer_sizes"]),
+            progress_fn=progress,
+            # Playground's wrapper swaps this stacked model into the task inside its vmap.
+            randomization_fn=lambda sys, rng: (model, axes))
+    total = time.perf_counter() - t0
+    trained = [p for p in points if p["step"] > 0]         # after each epoch (the first: step 0)
+    seconds = [b["walltime"] - a["walltime"] for a, b in itertools.pairwise(trained)]
+    steps = [(b["step"] - a["step"]) // ar for a, b in itertools.pairwise(trained)]
+    if not seconds:
+        raise RuntimeError(f"bench: Brax reported {len(points)} progress points; need two after training")
+    rates = [n / sec for n, sec in zip(steps, seconds)]
+    best = max(rates)
+    return {"env_steps_per_s": best, "updates_per_s": best / t * s["grad_updates_per_step"],
+            "seconds": seconds, "agent_steps_per_epoch": steps,
+            # beside_s[name][i]: the call timed right after the epoch of seconds[i]
+            "beside_s": {name: [p["beside_s"][name] for p in trained[1:]] for name in beside},
+            "brax_sps_over_action_repeat": [p["sps"] / ar for p in trained[1:]],
+            "wall_s": total, "first_epoch_walltime_s": trained[0]["walltime"],
+            "differences": [
+                f"Brax steps its actor and temperature every update and its target every update; ours every "
+                f"{cfg.sac.actor_update_period} and {cfg.sac.target_update_period}",
+                "Brax's auto-reset returns to a cached first state; ours resets afresh",
+                "Brax's SAC samples one replay index set per loop step (all updates), ours per update"],
+            "settings": {k_: list(v) if isinstance(v, tuple) else v for k_, v in s.items()}}

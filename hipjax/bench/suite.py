@@ -1,0 +1,237 @@
+"""`run`: every row of the bench in one process, and the targets."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import itertools
+import os
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from hipjax import config as config_lib
+from hipjax.bench.measure import (
+    bench_config,
+    matmul_ceiling,
+    program_rates,
+    program_timer,
+    simulation_timer,
+    update_timer,
+    updates_per_loop_step,
+)
+from hipjax.bench.peer import peer_rates
+from hipjax.bench.report import _command, _fmt, _row, _span, _target, text_table, write
+from hipjax.bench.timing import interleaved, machine_info, median
+from hipjax.config import Config, ConfigError
+from hipjax.program import Program
+
+SEED_COUNTS = (1, 2, 4, 8)
+QUICK_SEED_COUNTS = (1, 2)
+DEFAULT_OUT = os.path.join("experiments", "results", "bench")
+TARGETS = {"efficiency": 0.85, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
+
+
+def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: bool = True,
+        repeats: int | None = None, out_dir: str | None = DEFAULT_OUT, command: str | None = None,
+        program: Program | None = None, seed_counts: tuple[int, ...] | None = None,
+        log: Callable[[str], None] | None = print) -> dict:
+    """Runs every row in this process and returns the record (also written under `out_dir`
+    as <env>-<algo>.json/.md unless out_dir is None). `program` may be a Program built with
+    `bench_config(config, steps)` to reuse its family."""
+    from hipjax import trainer
+
+    cfg = bench_config(config, steps)
+    repeats = int(repeats or (2 if quick else 5))
+    if repeats < 1:
+        raise ConfigError(f"--repeats must be >= 1, got {repeats}")
+    seed_counts = tuple(seed_counts or (QUICK_SEED_COUNTS if quick else SEED_COUNTS))
+    if 1 not in seed_counts or any(n < 1 for n in seed_counts):
+        raise ValueError(f"seed_counts must hold 1 (the program row) and counts >= 1, got {seed_counts}")
+    seed_counts = tuple(sorted(set(seed_counts)))
+    say = log or (lambda _msg: None)
+    phases: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def phase(name):
+        now = time.perf_counter()
+        phases[name] = now - clock[0]
+        clock[0] = now
+
+    if program is None:
+        program = trainer.build(cfg)
+        phase("build")
+    elif program.config != cfg:
+        raise ValueError("bench: `program` was built from another config; build it from bench_config(config, steps)")
+    fam = program.family
+    k, t = cfg.chunk_steps, len(program.train_members)
+    u = updates_per_loop_step(cfg, t)
+    key = jax.random.PRNGKey(cfg.seed)
+    k_sim, k_upd, k_mm, k_prog, k_seeds = jax.random.split(key, 5)
+    record: dict = {
+        "env": cfg.env.name, "algo": cfg.algo, "command": command or _command(),
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "machine": machine_info(), "loop_steps": k, "members": t, "updates_per_loop_step": u,
+        "repeats": repeats, "quick": quick,
+        "statistic": "rates: best of repeats (min time); ratios: median of per-round (per epoch pair) ratios",
+        "config": cfg.to_dict(),
+    }
+
+    say(f"bench: {cfg.algo} on {cfg.env.name}, K={k} loop steps x {t} members, {u} update(s) per loop "
+        f"step, {repeats} interleaved rounds")
+    say("  compiling the simulation, the update and the program (chunk and evaluation) ...")
+    timers = {"simulation": simulation_timer(program, k, k_sim)}
+    timers["update"], upd_info = update_timer(program, k * u, k_upd)
+    timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=True)
+    # Brax's SAC steps its actor, temperature and target on every update; the paper's schedule
+    # (ours by default) every second loop step. The same program at Brax's schedule makes the
+    # work equal in the FLOPs too, so the peer ratio is reported both ways.
+    schedule_program = None
+    if cfg.algo == "sac" and (cfg.sac.actor_update_period, cfg.sac.target_update_period) != (1, 1):
+        schedule_program = Program(config_lib.replace(
+            cfg, **{"sac.actor_update_period": 1, "sac.target_update_period": 1}), fam)
+        timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False)
+    phase("compile")
+    say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
+    samples = interleaved(timers, repeats)
+    phase("rounds")
+
+    shape = upd_info.pop("kernel_shapes")
+    say("  matmul ceiling ...")
+    rows_n = int(np.prod(upd_info["batch_shape"]))
+    mm = matmul_ceiling(shape, rows_n, repeats, k_mm)
+    phase("matmul_ceiling")
+
+    programs = [name for name in ("program", "program, peer schedule") if name in timers]
+    peer_rec = None
+    if peer and cfg.algo != "sac":
+        peer_rec = {"skipped": f"Brax's peer is SAC; this bench's algorithm is {cfg.algo}"}
+    elif peer:
+        say("  peer: Brax SAC, with " + " and ".join(programs) + " timed after each of its epochs ...")
+        peer_rec = peer_rates(program, repeats, beside={name: timers[name] for name in programs})
+        phase("peer")
+        if cfg.env.fidelity != "fast":
+            peer_rec["note"] = f"fidelity={cfg.env.fidelity}'s observation/reward hooks are not applied in Brax's loop"
+    else:
+        peer_rec = {"skipped": "--no_peer"}
+
+    sim = {"env_steps_per_s": k * t / min(samples["simulation"]), "seconds": samples["simulation"],
+           "loop_steps": k, "members": t}
+    upd = {"updates_per_s": k * u / min(samples["update"]), "seconds": samples["update"], **upd_info,
+           "kernel_shapes": [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]}
+    prog = {**program_rates(program, samples["program"]), **compile_times}
+    peer_schedule = program_rates(schedule_program, samples[programs[1]]) if schedule_program else None
+    del schedule_program
+
+    # Seeds rows in interleaved rounds too, so per-seed costs are compared at one machine speed.
+    seed_repeats = min(repeats, 3)
+    seed_timers, seed_programs, seed_compile = {1: timers["program"]}, {1: program}, {1: {}}
+    for n in seed_counts:
+        if n > 1:
+            say(f"  compiling the chunk of {n} seeds ...")
+            seed_programs[n] = Program(dataclasses.replace(cfg, seeds=n), fam)
+            seed_timers[n], seed_compile[n] = program_timer(seed_programs[n], k_seeds, with_eval_compile=False)
+    phase("seeds_compile")
+    say(f"  {seed_repeats} rounds of seeds " + ", ".join(map(str, seed_timers)) + " ...")
+    seed_samples = interleaved(seed_timers, seed_repeats)
+    phase("seeds_rounds")
+    seeds = []
+    for n in seed_counts:
+        rec = {**program_rates(seed_programs[n], seed_samples[n]), **seed_compile[n]}
+        rec["seconds_per_seed_median"] = median(seed_samples[n]) / n
+        seeds.append(rec)
+    del timers, seed_timers, seed_programs
+
+    # -- derived ----------------------------------------------------------------------------------
+    # Ratios within a round (or an epoch pair), then their median: the drift cancels.
+    per_round = [(a + b) / c for a, b, c in zip(samples["simulation"], samples["update"], samples["program"])]
+    efficiency = median(per_round)
+    predicted = min(samples["simulation"]) + min(samples["update"])
+    flops = upd["flops_per_update"]
+    achieved = flops * upd["updates_per_s"] / 1e9 if flops else None
+    mm_ratio = achieved / mm["gflops"] if achieved else None
+    peer_rate = peer_rec.get("env_steps_per_s") if peer_rec else None
+
+    def paired(name):
+        """program/peer per Brax epoch and our chunk timed right after it."""
+        if not peer_rate:
+            return []
+        return [(k * t / ours) / (n / theirs) for ours, n, theirs in
+                zip(peer_rec["beside_s"][name], peer_rec["agent_steps_per_epoch"], peer_rec["seconds"])]
+
+    peer_pairs, schedule_pairs = paired("program"), (paired(programs[1]) if peer_schedule else [])
+    peer_ratio = median(peer_pairs) if peer_pairs else None
+    schedule_ratio = median(schedule_pairs) if schedule_pairs else None
+    record["rows"] = {"simulation_ceiling": sim, "update_ceiling": upd, "matmul_ceiling": mm,
+                      "program": prog, "peer": peer_rec, "program_peer_schedule": peer_schedule, "seeds": seeds,
+                      "efficiency": {"value": efficiency, "per_round": per_round,
+                                     "from_best_calls": predicted / min(samples["program"])},
+                      "peer_ratio": {"paper_schedule_pairs": peer_pairs, "peer_schedule_pairs": schedule_pairs},
+                      "update_gflops": {"achieved": achieved, "over_matmul_ceiling": mm_ratio},
+                      "compile": {"chunk_s": prog["compile_chunk_s"], "evaluation_s": prog["compile_eval_s"]}}
+
+    table = [
+        _row("simulation ceiling", sim["env_steps_per_s"], "env-steps/s",
+             f"family step of {t} members alone, random actions, {k} steps in a scan"),
+        _row("update ceiling", upd["updates_per_s"], "updates/s",
+             f"algo.update alone on a random batch {upd['batch_shape']}, {k * u} in a scan"),
+        _row("matmul ceiling", mm["gflops"], "GFLOP/s",
+             f"f32 [{rows_n}, in]@[in, out] over {len(mm['shapes'])} kernel shape(s) "
+             f"(peak {_fmt(mm['peak_gflops'], 'GFLOP/s')}); "
+             + (f"update {flops / 1e9:.3g} GFLOP ({upd['flops_note']}) -> {achieved:.3g} GFLOP/s = "
+                f"{mm_ratio:.2f} of ceiling" if flops else "no XLA cost analysis")),
+        _row("program", prog["env_steps_per_s"], "env-steps/s",
+             f"train_chunk, {prog['updates_per_s']:.4g} updates/s ({k} loop steps x {t} members, 1 seed)"),
+        _row("efficiency", efficiency, "x",
+             f"(simulation + update s) / program s, median of {len(per_round)} rounds ({_span(per_round)}); "
+             f"best calls: {predicted:.3g} s / {min(samples['program']):.3g} s per chunk"),
+        _row("peer", peer_rate, "env-steps/s",
+             peer_rec.get("skipped") if peer_rec and "skipped" in peer_rec else
+             f"Brax {record['machine']['brax']} SAC, {peer_rec['settings']['num_envs']} envs, batch "
+             f"{peer_rec['settings']['batch_size']}, {peer_rec['settings']['grad_updates_per_step']} update(s) "
+             f"per step; program/peer = {peer_ratio:.2f}, median of {len(peer_pairs)} epoch pairs "
+             f"({_span(peer_pairs)})"),
+    ]
+    if peer_schedule is not None:
+        table.append(_row(
+            "program, peer schedule", peer_schedule["env_steps_per_s"], "env-steps/s",
+            "train_chunk with actor, temperature and target stepped every update as Brax's SAC does"
+            + (f"; program/peer = {schedule_ratio:.2f}, median of {len(schedule_pairs)} epoch pairs "
+               f"({_span(schedule_pairs)})" if schedule_ratio else "")))
+    table += [
+        _row("compile", prog["compile_chunk_s"], "s",
+             f"training chunk; evaluation {prog['compile_eval_s']:.1f} s"),
+    ]
+    for rec in seeds:
+        table.append(_row(f"seeds {rec['seeds']}", rec["env_steps_per_s"], "env-steps/s",
+                          f"all seeds together; {rec['seconds_per_seed']:.3g} s per seed-chunk (median "
+                          f"{rec['seconds_per_seed_median']:.3g} s)"
+                          + (f", chunk compile {rec['compile_chunk_s']:.1f} s" if rec["seeds"] > 1 else "")))
+    record["table"] = table
+    record["phase_wall_s"] = phases
+
+    per_seed = [rec["seconds_per_seed_median"] for rec in seeds]
+    falls = all(b < a for a, b in itertools.pairwise(per_seed))
+    record["targets"] = [
+        _target("efficiency >= 0.85", efficiency >= TARGETS["efficiency"], f"{efficiency:.2f}"),
+        _target("program >= 1.2 x peer", None if peer_ratio is None else peer_ratio >= TARGETS["peer_ratio"],
+                "peer skipped" if peer_ratio is None else f"{peer_ratio:.2f} x"
+                + (", paper schedule (actor and target every 2nd loop step)" if peer_schedule else "")),
+        *([_target("program >= 1.2 x peer at the peer's schedule",
+                   None if schedule_ratio is None else schedule_ratio >= TARGETS["peer_ratio"],
+                   "peer skipped" if schedule_ratio is None else f"{schedule_ratio:.2f} x")]
+          if peer_schedule else []),
+        _target("chunk compile <= 60 s", prog["compile_chunk_s"] <= TARGETS["compile_chunk_s"],
+                f"{prog['compile_chunk_s']:.1f} s"),
+        _target("per-seed cost falls with seeds", falls,
+                "median per-seed chunk s, "
+                + ", ".join(f"{rec['seeds']}: {rec['seconds_per_seed_median']:.3g}" for rec in seeds)),
+    ]
+    record["wall_s"] = sum(phases.values())
+    say(text_table(record))
+    if out_dir is not None:
+        record["files"] = write(record, out_dir)
+        say("wrote " + ", ".join(record["files"]))
+    return record

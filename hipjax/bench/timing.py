@@ -1,0 +1,75 @@
+"""Timed calls and the machine they ran on: every ratio the bench reports is taken between
+calls made next to each other (`interleaved`), since this machine's speed drifts."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+
+Timer = Callable[[], float]
+
+
+def timer(fn: Callable[[Any], Any], arg: Any) -> Timer:
+    """A timed measurement that keeps its own state: calls arg = fn(arg) once untimed (warm-up)
+    now, then each call of the returned function runs fn once more and returns its seconds.
+
+    `arg` is first committed to the default device: arrays made eagerly are uncommitted, jit's
+    outputs committed, and a jitted function called with both compiles twice (the second time
+    inside the first timed call)."""
+    state = [jax.block_until_ready(fn(jax.device_put(arg, jax.devices()[0])))]
+
+    def call() -> float:
+        t0 = time.perf_counter()
+        state[0] = jax.block_until_ready(fn(state[0]))
+        return time.perf_counter() - t0
+
+    return call
+
+
+def interleaved(timers: dict[str, Timer], rounds: int) -> dict[str, list[float]]:
+    """Seconds of `rounds` calls of each timer, one call of each per round, so that a ratio of
+    two timers can be taken within a round, under the same machine speed."""
+    samples: dict[str, list[float]] = {name: [] for name in timers}
+    for _ in range(rounds):
+        for name, call in timers.items():
+            samples[name].append(call())
+    return samples
+
+
+def median(values) -> float:
+    return float(np.median(np.asarray(values, dtype=float))) if len(values) else float("nan")
+
+
+
+def machine_info() -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    import jaxlib
+
+    info = {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "jax": jax.__version__, "jaxlib": getattr(jaxlib, "__version__", "?"),
+            "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]}
+    with contextlib.suppress(AttributeError):
+        info["cores_usable"] = len(os.sched_getaffinity(0))
+    for mod in ("brax", "mujoco"):
+        try:
+            info[mod] = __import__(mod).__version__
+        except Exception:
+            info[mod] = None
+    with contextlib.suppress(OSError):
+        info["load_average"] = list(os.getloadavg())
+    return info
