@@ -7,7 +7,6 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_opt
 
 import jax
 import jax.numpy as jnp
-import pytest
 
 from hipjax.types import Transition
 
@@ -22,15 +21,3 @@ def random_batch(key, members, batch: int, obs_size: int, action_size: int) -> T
                       next_obs=jax.random.normal(k[3], (t, batch, obs_size)),
                       terminated=jnp.zeros((t, batch)), truncated=jnp.zeros((t, batch)),
                       member=jnp.broadcast_to(jnp.asarray(members, jnp.int32)[:, None], (t, batch)))
-
-
-@pytest.hookimpl(tryfirst=True)   # before xdist's own hook reads the groups
-def pytest_collection_modifyitems(config, items):
-    """xdist groups (`--dist loadgroup`): a module's tests stay on one worker, so its module
-    fixtures compile once, except the breadth test, whose families (the suite's longest file)
-    are spread over the workers one family at a time."""
-    for item in items:
-        group = item.module.__name__
-        if group == "test_every_family":
-            group += "-" + str(item.callspec.params["family"])
-        item.add_marker(pytest.mark.xdist_group(group))

@@ -20,8 +20,7 @@ ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "ef
         "program, peer schedule", "compile", "seeds 1", "seeds 2")
 
 
-# Session scope: xdist may interleave this module's tests with others' on its worker, and a module
-# fixture would then be built again (minutes of compiles).
+# Session scope: built once per worker even where a scheduler interleaves files (minutes of compiles).
 @pytest.fixture(scope="session")
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")

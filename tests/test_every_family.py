@@ -12,7 +12,9 @@ import hipjax
 from hipjax.config import ALGOS
 from hipjax.program import Program
 
-FAMILIES = envs.names()
+# Half the families here, the other half in test_every_family_other_half.py: the suite runs a
+# file per worker (`--dist loadfile`), and this is its longest file.
+FAMILIES = envs.names()[0::2]
 SEEDS, CHUNK = 2, 4
 
 
