@@ -108,9 +108,7 @@ def resume_config(run_dir: str, overrides: dict | None = None) -> tuple[Config, 
     """The config to continue `run_dir` with: its latest checkpoint's config with `overrides`
     (dotted names) applied, and {field: (saved, new)} of what they change. Only the fields in
     `config.RESUMABLE_FIELDS` may change; any other is refused by name."""
-    if not _has_checkpoint(run_dir):
-        raise ConfigError(f"--resume: {run_dir} holds no checkpoint to continue; drop --resume to start a new "
-                          "run there, or point --out at the run to continue")
+    check_run_dir(run_dir, resume=True)
     saved = checkpoint.saved_config(checkpoint.manager(run_dir))
     config = config_lib.replace(saved, **{"out": run_dir, **(overrides or {})})
     changes = config_lib.differences(saved, config)
