@@ -8,6 +8,7 @@ one compiled function.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import warnings
 from typing import Any
@@ -19,23 +20,28 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs import families, wrappers
+from envs import families, render, wrappers
 from envs import fidelity as fidelity_lib
+
+# What the agent sees: the task's state vector, camera frames (uint8 [H, W, 3 * frame_stack],
+# the newest frame last), or both as {"pixels": ..., "state": ...}.
+OBSERVATIONS = ("state", "pixels", "pixels+state")
 
 
 @struct.dataclass
 class FamilyState:
     """Leaves are [M, ...] or [M, E, ...] (M members, E envs per member).
 
-    obs: what the agent sees now (after auto-reset: the first observation of the new episode).
+    obs: what the agent sees now (after auto-reset: the first observation of the new episode);
+    an array, or {"pixels", "state"} for obs="pixels+state".
     next_obs: the observation that ended the last transition, before any reset; store this.
     reward: summed over the action repeat. terminated: the physics failed (NaN), do not
     bootstrap. truncated: the time limit, bootstrap. t: agent steps into the episode.
     """
 
     env: Any
-    obs: jax.Array
-    next_obs: jax.Array
+    obs: Any
+    next_obs: Any
     reward: jax.Array
     terminated: jax.Array
     truncated: jax.Array
@@ -123,8 +129,15 @@ class Family:
 
     def __init__(self, spec: families.FamilySpec, *, fidelity: str = "fast", action_repeat: int = 1,
                  episode_length: int | None = None, sticky_p: float = 0.0,
-                 envs_per_member: int | None = None, auto_reset: bool = True):
+                 envs_per_member: int | None = None, auto_reset: bool = True, obs: str = "state",
+                 image_size: int = 64, camera: int = 0, frame_stack: int = 3):
         fidelity_lib.check(fidelity)
+        if obs not in OBSERVATIONS:
+            raise ValueError(f"unknown obs {obs!r}; choose one of {', '.join(OBSERVATIONS)}")
+        if not isinstance(image_size, int) or image_size < 8:
+            raise ValueError(f"image_size must be an integer >= 8 pixels, got {image_size!r} (the paper uses 84)")
+        if not isinstance(frame_stack, int) or frame_stack < 1:
+            raise ValueError(f"frame_stack must be an integer >= 1, got {frame_stack!r} (the paper stacks 3)")
         if not isinstance(action_repeat, int) or action_repeat < 1:
             raise ValueError(f"action_repeat must be an integer >= 1, got {action_repeat!r}")
         if not 0.0 <= sticky_p <= 1.0:
@@ -138,6 +151,8 @@ class Family:
         self.sticky_p = float(sticky_p)
         self.envs_per_member = envs_per_member
         self.auto_reset = auto_reset
+        self.obs = obs
+        self.image_size, self.camera, self.frame_stack = image_size, camera, frame_stack
         self.members = families.MEMBERS
         self.values = tuple(float(v) for v in spec.values)
         self.split = {k: tuple(v) for k, v in spec.split.items()}
@@ -177,10 +192,15 @@ class Family:
                 "member A's values, so these members simulate alike in MJX (see the family's notes)",
                 stacklevel=3)
         self.action_size = int(self._task.action_size)
-        obs = jax.eval_shape(self._task.reset, jax.random.key(0)).obs
-        # One member's observation, as shape and dtype (what replay storage and encoders follow).
-        self.obs_spec = jax.ShapeDtypeStruct((int(np.prod(obs.shape)),), obs.dtype)
-        self.obs_size = self.obs_spec.shape[0]
+        state_obs = jax.eval_shape(self._task.reset, jax.random.key(0)).obs
+        state_spec = jax.ShapeDtypeStruct((int(np.prod(state_obs.shape)),), state_obs.dtype)
+        self.render_spec = None if obs == "state" else self._render_spec()
+        pixel_spec = jax.ShapeDtypeStruct((image_size, image_size, 3 * frame_stack), jnp.uint8)
+        # One member's observation, as shapes and dtypes (what replay storage and encoders follow).
+        self.obs_spec = {"state": state_spec, "pixels": pixel_spec,
+                         "pixels+state": {"pixels": pixel_spec, "state": state_spec}}[obs]
+        # The state vector's length (None for pixels only, so no state-sized layer is built on frames).
+        self.obs_size = state_spec.shape[0] if obs == "state" else None
         self.n_substeps = int(self._task.n_substeps) * action_repeat
         self.control_dt = float(self._task.dt) * action_repeat
         self.reset = jax.jit(self._reset)
@@ -198,6 +218,22 @@ class Family:
         self.spec.edit(spec, float(value))
         fidelity_lib.apply(spec, self.spec.task, self.fidelity)
         return spec
+
+    def _render_spec(self) -> render.RenderSpec:
+        """The camera's spec, shared by the members: what differs between them (geom sizes and
+        colours) is read from each member's model when a frame is drawn."""
+        specs = [render.RenderSpec.of(m, height=self.image_size, width=self.image_size, camera=self.camera)
+                 for m in self.mj_models]
+        first = specs[0]
+        for member, spec in zip(self.members[1:], specs[1:]):
+            if not np.array_equal(spec.geoms, first.geoms):
+                raise ValueError(f"{self.name}: member {member} draws other geoms than member A; the "
+                                 "renderer needs one set of visible geoms for the family")
+        skies = [s.sky_fixed for s in specs]
+        if any(s is None for s in skies) or not all(np.allclose(s, skies[0], atol=1e-6) for s in skies):
+            # The camera's orientation differs between members: look the sky up per frame.
+            first = dataclasses.replace(first, sky_fixed=None)
+        return first
 
     def member_index(self, member: str | int) -> int:
         if isinstance(member, (int, np.integer)):
@@ -232,7 +268,8 @@ class Family:
             env = fidelity_lib.after_reset(self.spec.task, self.fidelity, task, env)
         env = _as_arrays(env)
         zero = jnp.zeros((), jnp.float32)
-        return FamilyState(env=env, obs=env.obs, next_obs=env.obs, reward=zero,
+        obs = self._first_observation(model, env)
+        return FamilyState(env=env, obs=obs, next_obs=obs, reward=zero,
                            terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
                            t=jnp.zeros((), jnp.int32), key=key, member=member)
 
@@ -244,10 +281,46 @@ class Family:
 
         env, reward, failed = wrappers.repeat_action(physics_step, state.env, action, self.action_repeat)
         key, sticky_key = jax.random.split(state.key)
-        seen = wrappers.sticky_observation(sticky_key, env.obs, state.obs, self.sticky_p)
+        # Only the repeat's last frame is drawn; sticky observations repeat the last frame seen.
+        seen = wrappers.sticky_observation(sticky_key, self._newest(model, env, failed),
+                                           self._last_seen(state.obs), self.sticky_p)
+        seen = self._push(state.obs, seen)
         terminated, truncated, t = wrappers.time_limit(failed, state.t, self.episode_length)
         return FamilyState(env=env, obs=seen, next_obs=seen, reward=reward, terminated=terminated,
                            truncated=truncated, t=t, key=key, member=state.member)
+
+    # -- observations ---------------------------------------------------------------------
+    def frame(self, model, env) -> jax.Array:
+        """The camera frame of one env, uint8 [H, W, 3]."""
+        return render.render(self.render_spec, model, render.refresh(model, env.data)).rgb
+
+    def _first_observation(self, model, env):
+        if self.obs == "state":
+            return env.obs
+        # A new episode's stack is its first frame repeated, as frame-stack wrappers do.
+        pixels = jnp.tile(self.frame(model, env), (1, 1, self.frame_stack))
+        return pixels if self.obs == "pixels" else {"pixels": pixels, "state": env.obs}
+
+    def _newest(self, model, env, failed):
+        """What the last step shows, before stacking: the state, the frame, or both."""
+        if self.obs == "state":
+            return env.obs
+        frame = jnp.where(failed, jnp.zeros((), jnp.uint8), self.frame(model, env))
+        return frame if self.obs == "pixels" else {"pixels": frame, "state": env.obs}
+
+    def _last_seen(self, obs):
+        if self.obs == "state":
+            return obs
+        last = lambda pixels: pixels[..., -3:]
+        return last(obs) if self.obs == "pixels" else {"pixels": last(obs["pixels"]), "state": obs["state"]}
+
+    def _push(self, obs, seen):
+        if self.obs == "state":
+            return seen
+        push = lambda stack, frame: jnp.concatenate([stack[..., 3:], frame], -1)
+        if self.obs == "pixels":
+            return push(obs, seen)
+        return {"pixels": push(obs["pixels"], seen["pixels"]), "state": seen["state"]}
 
     def _reset_if_done_one(self, model, state: FamilyState):
         key, reset_key = jax.random.split(state.key)
@@ -314,4 +387,6 @@ class Family:
     def __repr__(self):
         return (f"Family({self.name!r}, fidelity={self.fidelity!r}, members={self.members}, "
                 f"values={self.values}, action_repeat={self.action_repeat}, "
-                f"episode_length={self.episode_length}, sticky_p={self.sticky_p})")
+                f"episode_length={self.episode_length}, sticky_p={self.sticky_p}, obs={self.obs!r}"
+                + (f", image_size={self.image_size}, camera={self.camera}, frame_stack={self.frame_stack})"
+                   if self.obs != "state" else ")"))

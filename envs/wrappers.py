@@ -35,11 +35,12 @@ def time_limit(failed, t, episode_length: int):
 
 
 def sticky_observation(key, obs, previous_seen, p: float):
-    """With probability p the new observation is dropped and the previous one is seen again
-    (the paper's relaxation of the block assumption)."""
+    """With probability p the new observation (a pytree: state, frame or both) is dropped and
+    the previous one is seen again (the paper's relaxation of the block assumption)."""
     if p == 0.0:
         return obs
-    return jnp.where(jax.random.uniform(key) < p, previous_seen, obs)
+    stick = jax.random.uniform(key) < p
+    return jax.tree.map(lambda new, old: jnp.where(stick, old, new), obs, previous_seen)
 
 
 def auto_reset(stepped, fresh, done):
@@ -47,5 +48,5 @@ def auto_reset(stepped, fresh, done):
     flags and `next_obs`, so the finished transition can still be stored."""
     select = lambda a, b: jnp.where(jnp.reshape(done, done.shape + (1,) * (jnp.ndim(a) - done.ndim)), a, b)
     env = jax.tree.map(select, fresh.env, stepped.env)
-    return stepped.replace(env=env, obs=select(fresh.obs, stepped.obs),
+    return stepped.replace(env=env, obs=jax.tree.map(select, fresh.obs, stepped.obs),
                            t=jnp.where(done, 0, stepped.t), key=stepped.key)
