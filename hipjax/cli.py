@@ -1,4 +1,4 @@
-"""`python -m hipjax train|plot|bench ...`; the train flags are generated from the config's fields
+"""`python -m hipjax train|plot|bench|video ...`; the train flags are generated from the config's fields
 (`hipjax/config.py`: each `knob`'s help text, type and choices)."""
 
 from __future__ import annotations
@@ -173,9 +173,22 @@ def main(argv=None) -> int:
                          help="interleaved rounds of timed calls (default: 5, --quick: 2; the seeds rows at most 3)")
     bench_p.add_argument("--bench_out", default=None,
                          help="directory for <env>-<algo>.json/.md (default: experiments/results/bench)")
+    video_p = sub.add_parser("video", help="a video of a run's policy, one panel per member (MP4, or GIF)",
+                             epilog=EXIT_CODES,
+                             description="Deterministic evaluation episodes from the run's latest checkpoint, drawn by "
+                                         "MuJoCo's renderer; held-out members act zero-shot, as in the evaluation.")
+    video_p.add_argument("run_dir", metavar="RUN")
+    video_p.add_argument("--member", action="append", default=None,
+                         help="member letter (A..H) or comma list; repeatable (default: all eight)")
+    video_p.add_argument("--episodes", type=int, default=1, help="episodes per member, one after another (default: 1)")
+    video_p.add_argument("--size", type=int, default=256, help="panel side in pixels (default: 256)")
+    video_p.add_argument("--seed", type=int, default=0, help="which trained seed acts (default: 0)")
+    video_p.add_argument("--agent_view", action="store_true",
+                         help="beside each panel, hipjax's own frame at the agent's size (84x84 for state runs)")
+    video_p.add_argument("--out", default=None, help="file to write, .mp4 or .gif (default: RUN/videos/...)")
     args = parser.parse_args(argv)
     try:
-        return _run(args, argv, {"train": train_p, "bench": bench_p, "plot": plot_p}[args.command])
+        return _run(args, argv, {"train": train_p, "bench": bench_p, "plot": plot_p, "video": video_p}[args.command])
     except ConfigError as err:
         print(f"error: {_as_flags(str(err))}", file=sys.stderr)
         return EXIT_USAGE
@@ -215,6 +228,14 @@ def _run(args, argv, parser) -> int:
                            out_dir=args.bench_out or bench.DEFAULT_OUT, command=command, log=log)
         if args.quiet:
             print(bench.text_table(record))
+        return 0
+    if args.command == "video":
+        from hipjax import video
+
+        members = [m for item in args.member for m in item.split(",")] if args.member else None
+        video.make_video(args.run_dir, members=members, episodes=args.episodes, size=args.size, out=args.out,
+                         seed=args.seed, agent_view=args.agent_view,
+                         log=lambda text: print(text, file=sys.stderr, flush=True))
         return 0
     from hipjax import plot
 

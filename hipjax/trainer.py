@@ -99,7 +99,7 @@ def build(config: Config) -> Program:
     return Program(config, family)
 
 
-def _has_checkpoint(run_dir: str) -> bool:
+def has_checkpoint(run_dir: str) -> bool:
     path = os.path.join(run_dir, "checkpoints")
     return os.path.isdir(path) and checkpoint.manager(run_dir).latest_step() is not None
 
@@ -127,7 +127,7 @@ def check_run_dir(run_dir: str, resume: bool) -> None:
     run without it (two runs in one directory would mix their records)."""
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
         raise ConfigError(f"--out {run_dir} is a file, not a run directory; choose another --out")
-    if resume and not _has_checkpoint(run_dir):
+    if resume and not has_checkpoint(run_dir):
         raise ConfigError(f"--resume: {run_dir} holds no checkpoint to continue; drop --resume to start a new "
                           "run there, or point --out at the run to continue")
     if not resume and (os.path.exists(os.path.join(run_dir, "config.json"))

@@ -340,3 +340,32 @@ def test_start_up_failures_are_usage_errors_that_leave_no_run_directory(program,
     with pytest.raises(KeyboardInterrupt), train_lib._phase(print, "compiling the training chunk"):
         raise KeyboardInterrupt
     assert "interrupted while compiling the training chunk: nothing was trained or written" in capsys.readouterr().out
+
+
+def test_video_draws_each_members_recorded_episode_with_mujoco(program, tmp_path):
+    """`hipjax video RUN --member A,H`: one panel per member, episode_length + 1 frames, each
+    panel MuJoCo's frame of that member's recorded state; bad input is refused by name."""
+    import imageio.v2 as imageio
+
+    from hipjax import video
+
+    run = str(tmp_path / "v")
+    with pytest.raises(ConfigError, match="holds no checkpoint"):
+        os.makedirs(run)
+        video.make_video(run, log=lambda _: None)
+    os.rmdir(run)
+    hipjax.train(dataclasses.replace(TINY, steps=20, out=run), progress=False, program=program)
+    with pytest.raises(ConfigError, match="unknown member 'Z'"):
+        video.make_video(run, members=["Z"], log=lambda _: None)
+    path = video.make_video(run, members=["A", "H"], size=32, out=str(tmp_path / "v.mp4"), log=lambda _: None)
+    frames = np.stack(imageio.mimread(path, memtest=False))
+    length = TINY.env.episode_length
+    assert frames.shape == (length + 1, 32, 64, 3)
+    restored, state, _ = video._restore_agents(run)
+    agent = jax.tree.map(lambda x: x[0], state.seeds.agent)
+    qpos, _, _ = video.record_episodes(restored, agent, [0, 7], 1, jax.random.PRNGKey(TINY.seed + 1))
+    for panel, member in ((0, 0), (1, 7)):
+        expected = video._mujoco_frames(restored.family.mj_models[member], qpos[-1:, panel], 32, 0)[0]
+        got = frames[-1, :, 32 * panel:32 * (panel + 1)]
+        below_label = slice(16, None)    # the label covers the top rows
+        assert np.abs(got[below_label].astype(int) - expected[below_label]).mean() < 6  # H.264 loss
