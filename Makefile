@@ -11,7 +11,7 @@ export MUJOCO_GL ?= egl
 
 TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT))
 
-.PHONY: install test train bench lint
+.PHONY: install test train bench lint video render-check
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -40,3 +40,11 @@ bench: $(INSTALLED)
 
 lint: $(INSTALLED)
 	$(PY) -m ruff check hipjax envs tests experiments
+
+# A video of RUN's policy, one panel per member: make video RUN=runs/x [VIDEO_ARGS="--member H"]
+video: $(INSTALLED)
+	$(PY) -m hipjax video $(RUN) $(VIDEO_ARGS)
+
+# docs/rendering.md's table and images: hipjax's frames against mujoco.Renderer on every family
+render-check: $(INSTALLED)
+	$(PY) experiments/render_check.py

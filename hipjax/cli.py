@@ -171,6 +171,12 @@ def main(argv=None) -> int:
     bench_p.add_argument("--no_peer", action="store_true", help="skip the Brax SAC peer")
     bench_p.add_argument("--repeats", type=int, default=None,
                          help="interleaved rounds of timed calls (default: 5, --quick: 2; the seeds rows at most 3)")
+    bench_p.add_argument("--render", action="store_true",
+                         help="the render rows instead: frames/s per family and size, and the frame's share of a "
+                              "pixel loop step (writes render.json/.md)")
+    bench_p.add_argument("--render_families", default=None,
+                         help="comma list of families for --render (default: --env's)")
+    bench_p.add_argument("--render_sizes", default="64,84", help="comma list of image sizes for --render")
     bench_p.add_argument("--bench_out", default=None,
                          help="directory for <env>-<algo>.json/.md (default: experiments/results/bench)")
     video_p = sub.add_parser("video", help="a video of a run's policy, one panel per member (MP4, or GIF)",
@@ -194,6 +200,26 @@ def main(argv=None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+
+
+def _bench_render(args, config, steps, log) -> int:
+    import envs
+    from hipjax.bench import render as render_bench
+    from hipjax.bench import suite
+
+    families = args.render_families.split(",") if args.render_families else [config.env.name]
+    unknown = [f for f in families if f not in envs.names()]
+    if unknown:
+        raise ConfigError(f"--render_families: unknown {', '.join(unknown)}; families are {', '.join(envs.names())}")
+    try:
+        sizes = tuple(int(s) for s in args.render_sizes.split(","))
+    except ValueError as err:
+        raise ConfigError(f"--render_sizes takes comma-separated integers, got {args.render_sizes!r}") from err
+    record = render_bench.render_rows(families, sizes, k=steps or 20, repeats=args.repeats or 3, log=log)
+    for path in render_bench.write(record, args.bench_out or suite.DEFAULT_OUT):
+        log(f"wrote {path}")
+    print(render_bench.markdown(record))
+    return 0
 
 
 def _run(args, argv, parser) -> int:
@@ -224,6 +250,8 @@ def _run(args, argv, parser) -> int:
         config = config_lib.Config.preset(getattr(args, "preset", "cpu"), **overrides)
         command = "python -m hipjax " + " ".join(shlex.quote(a) for a in argv)
         log = (lambda _msg: None) if args.quiet else print
+        if args.render:
+            return _bench_render(args, config, steps, log)
         record = bench.run(config, steps=steps, quick=args.quick, peer=not args.no_peer, repeats=args.repeats,
                            out_dir=args.bench_out or bench.DEFAULT_OUT, command=command, log=log)
         if args.quiet:

@@ -173,3 +173,16 @@ def test_summary_prints_few_shot_and_per_member_returns_and_errors_only_with_see
                                timings={}, chunks=0, run_dir="runs/x")
     line = next(row for row in two.splitlines() if "interpolation (D,E)" in row)
     assert line.split()[-3:] == ["36.0", "±", "1.0"]      # seeds' 35 and 37
+
+
+def test_video_and_render_bench_refuse_bad_input_in_one_line(capsys, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for argv, message in ((("video", str(tmp_path / "missing")), "is not a run directory"),
+                          (("video", str(empty)), "holds no checkpoint yet"),
+                          (("video", str(empty), "--episodes", "0"), "--episodes must be >= 1"),
+                          (("bench", "--render", "--render_families", "walker_nope"), "unknown walker_nope"),
+                          (("bench", "--render", "--render_sizes", "64,x"), "comma-separated integers")):
+        code, _, err = _main(capsys, *argv)
+        assert code == cli.EXIT_USAGE and message in err and len(err.strip().splitlines()) == 1, (argv, err)
+    assert list(empty.iterdir()) == []   # nothing written into the directory asked about
