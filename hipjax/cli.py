@@ -215,9 +215,10 @@ def _bench_render(args, config, steps, log) -> int:
         sizes = tuple(int(s) for s in args.render_sizes.split(","))
     except ValueError as err:
         raise ConfigError(f"--render_sizes takes comma-separated integers, got {args.render_sizes!r}") from err
-    record = render_bench.render_rows(families, sizes, k=steps or 20, repeats=args.repeats or 3, log=log)
-    for path in render_bench.write(record, args.bench_out or suite.DEFAULT_OUT):
-        log(f"wrote {path}")
+    out_dir = args.bench_out or suite.DEFAULT_OUT
+    record = render_bench.render_rows(families, sizes, k=steps or 20, repeats=args.repeats or 3, log=log,
+                                      out_dir=out_dir)
+    log(f"wrote {out_dir}/render.json and render.md")
     print(render_bench.markdown(record))
     return 0
 

@@ -6,10 +6,11 @@ share of a pixel loop step.
 Per family and size, three timers in interleaved rounds, each K loop steps of all eight
 members in one jitted scan (random actions, auto-reset on):
 - state step: the family with state observations (the physics alone);
-- pixel step: obs="pixels" at that size, frame_stack 3 (physics, one frame per step, the stack);
-- frames: the renderer alone on a fixed state, K frames per member.
-frames/s is 8 K / (frames seconds); the frame's share of a pixel loop step is
-1 - state / pixel seconds, the median over rounds of the per-round ratio.
+- pixel step: obs="pixels" at that size, frame_stack 3 (physics, one frame per step, the stack).
+The frames' cost is their difference: frames/s = 8 K / (pixel - state seconds), and the frame's
+share of a pixel loop step = 1 - state / pixel seconds, each the median over rounds of the
+per-round value. (A renderer timed alone on a fixed state inside a scan measures nothing: XLA
+hoists the loop-invariant frame out of the loop.)
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import os
 from collections.abc import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from hipjax.bench.report import _command
@@ -45,51 +45,35 @@ def _steps_timer(family, k: int, key):
     return timer(run, (state, key))
 
 
-def _frames_timer(family, k: int, key):
-    from envs import render
-
-    state = family.reset(key)
-    draw = jax.vmap(lambda m, env: render.render(family.render_spec, m, render.refresh(m, env.data)).rgb,
-                    in_axes=(family.model_axes, 0))
-
-    @jax.jit
-    def run(carry):
-        env, total = carry
-
-        def body(total, _):
-            # The sum keeps every frame live, so XLA cannot drop the work.
-            return total + jnp.sum(draw(family.model, env), dtype=jnp.uint32), None
-
-        total, _ = jax.lax.scan(body, total, None, length=k)
-        return env, total
-
-    return timer(run, (state.env, jnp.zeros((), jnp.uint32)))
-
-
-def render_rows(names, sizes=(64, 84), *, k: int = 20, repeats: int = 3, log: Callable[[str], None] = print) -> dict:
+def render_rows(names, sizes=(64, 84), *, k: int = 20, repeats: int = 3, log: Callable[[str], None] = print,
+                out_dir: str | None = None) -> dict:
+    """The rows, written to out_dir (if given) after each one, so a long run keeps what it measured."""
     import envs
 
     key = jax.random.PRNGKey(0)
     rows = []
+    record = {"command": _command(), "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+              "machine": machine_info(), "loop_steps": k, "members": 8, "repeats": repeats,
+              "statistic": "medians of per-round values", "rows": rows}
     for name in names:
         state_family = envs.make(name)
         for size in sizes:
             pixels = envs.make(name, obs="pixels", image_size=size)
             log(f"  {name} at {size}x{size}: compiling ...")
-            timers = {"state step": _steps_timer(state_family, k, key), "pixel step": _steps_timer(pixels, k, key),
-                      "frames": _frames_timer(pixels, k, key)}
+            timers = {"state step": _steps_timer(state_family, k, key), "pixel step": _steps_timer(pixels, k, key)}
             samples = interleaved(timers, repeats)
-            share = [1 - s / p for s, p in zip(samples["state step"], samples["pixel step"])]
-            row = {"family": name, "size": size, "frames_per_s": len(pixels.members) * k / min(samples["frames"]),
-                   "frame_share_of_pixel_step": median(share),
-                   "pixel_loop_steps_per_s": k / min(samples["pixel step"]),
-                   "state_loop_steps_per_s": k / min(samples["state step"]), "seconds": samples}
+            pairs = list(zip(samples["state step"], samples["pixel step"]))
+            row = {"family": name, "size": size,
+                   "frames_per_s": median([len(pixels.members) * k / max(p - s, 1e-9) for s, p in pairs]),
+                   "frame_share_of_pixel_step": median([1 - s / p for s, p in pairs]),
+                   "pixel_loop_steps_per_s": median([k / p for _, p in pairs]),
+                   "state_loop_steps_per_s": median([k / s for s, _ in pairs]), "seconds": samples}
             log(f"    {row['frames_per_s']:.0f} frames/s; frame share of a pixel loop step "
                 f"{row['frame_share_of_pixel_step']:.0%}")
             rows.append(row)
-    return {"command": _command(), "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-            "machine": machine_info(), "loop_steps": k, "members": 8, "repeats": repeats,
-            "statistic": "frames/s: best of repeats; share: median of per-round ratios", "rows": rows}
+            if out_dir is not None:
+                write(record, out_dir)
+    return record
 
 
 def markdown(record: dict) -> str:
