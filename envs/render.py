@@ -57,8 +57,7 @@ class RenderSpec:
     width: int
     camera: int
     geoms: np.ndarray        # drawn geom ids
-    types: np.ndarray        # their mjtGeom types (geoms are sorted by type)
-    type_blocks: tuple       # (type, start, stop) into geoms
+    type_blocks: tuple       # (mjtGeom type, start, stop) into geoms, which are sorted by type
     plane_texture: np.ndarray | None  # float32 [T, T, 3] in [0, 1], the floor's 2-D texture
     plane_texture_geoms: np.ndarray   # bool per drawn geom: sampled from plane_texture
     plane_texrepeat: np.ndarray       # [2], texture repeats per metre (texuniform) or per plane
@@ -97,7 +96,7 @@ class RenderSpec:
         head = mj_model.vis.headlight
         sky = _skybox(mj_model)
         return cls(height=height, width=width, camera=camera, geoms=geoms,
-                   types=types, type_blocks=blocks, plane_texture=texture,
+                   type_blocks=blocks, plane_texture=texture,
                    plane_texture_geoms=tex_geoms, plane_texrepeat=texrepeat, plane_texuniform=uniform,
                    sky=sky, sky_rgb=np.zeros(3, np.float32),
                    sky_fixed=_fixed_sky(mj_model, sky, camera, height, width),
@@ -143,16 +142,12 @@ def _fixed_sky(mj_model, sky, camera, height, width):
     if mode not in (int(modes.mjCAMLIGHT_TRACK), int(modes.mjCAMLIGHT_TRACKCOM)) and not (
             mode == int(modes.mjCAMLIGHT_FIXED) and welded):
         return None
-    data = mujoco.MjData(mj_model)
-    mujoco.mj_forward(mj_model, data)
-    shape = RenderSpec(height=height, width=width, camera=camera, geoms=None, types=None,
-                       type_blocks=(), plane_texture=None, plane_texture_geoms=None,
-                       plane_texrepeat=None, plane_texuniform=True, sky=None, sky_rgb=None,
-                       sky_fixed=None, headlight=(), headlight_active=False, lights=())
-    rays = np.asarray(camera_rays(shape, float(mj_model.cam_fovy[camera]))).reshape(-1, 3)
-    rays = rays @ data.cam_xmat[camera].reshape(3, 3).T
     if sky is None:
         return np.zeros((height, width, 3), np.float32)
+    data = mujoco.MjData(mj_model)
+    mujoco.mj_forward(mj_model, data)
+    rays = np.asarray(camera_rays(height, width, float(mj_model.cam_fovy[camera]))).reshape(-1, 3)
+    rays = rays @ data.cam_xmat[camera].reshape(3, 3).T
     return np.asarray(_sample_sky(jnp.asarray(sky), jnp.asarray(rays))).reshape(height, width, 3)
 
 
@@ -272,13 +267,12 @@ def _normal(kind, size, q):
 
 # -- the camera and the frame ---------------------------------------------------------------
 
-def camera_rays(spec: RenderSpec, fovy_degrees) -> jax.Array:
+def camera_rays(height: int, width: int, fovy_degrees) -> jax.Array:
     """Ray directions in the camera frame [H, W, 3], scaled so the camera-axis component is -1:
     the hit parameter is then the depth mujoco.Renderer reports. Pixel centres, row 0 at top."""
     half = jnp.tan(jnp.deg2rad(fovy_degrees) / 2)
-    aspect = spec.width / spec.height
-    x = (2 * (np.arange(spec.width) + 0.5) / spec.width - 1) * aspect
-    y = 1 - 2 * (np.arange(spec.height) + 0.5) / spec.height
+    x = (2 * (np.arange(width) + 0.5) / width - 1) * (width / height)
+    y = 1 - 2 * (np.arange(height) + 0.5) / height
     xx, yy = np.meshgrid(x, y)
     return jnp.stack([xx * half, yy * half, -jnp.ones(xx.shape)], -1).astype(jnp.float32)
 
@@ -309,7 +303,7 @@ def render(spec: RenderSpec, model: mjx.Model, data: mjx.Data) -> Frame:
     kinematics and camera poses (see `refresh`)."""
     g = spec.geoms  # grouped by type, so each type's hits are one contiguous block
     cam_mat = data.cam_xmat[spec.camera]
-    rays = camera_rays(spec, model.cam_fovy[spec.camera]).reshape(-1, 3) @ cam_mat.T
+    rays = camera_rays(spec.height, spec.width, model.cam_fovy[spec.camera]).reshape(-1, 3) @ cam_mat.T
     cam_pos = data.cam_xpos[spec.camera]
     ray = tuple(rays[:, i] for i in range(3))                                    # world, [P]
     xpos, xmat, size = data.geom_xpos[g], data.geom_xmat[g], model.geom_size[g]
