@@ -174,6 +174,9 @@ class Family:
                     getattr(mj_model, field).reshape(-1)[idx] = vals
             mj_model.opt.timestep = self._task.sim_dt
             self.mj_models.append(mj_model)
+        if not 0 <= camera < self.mj_models[0].ncam:
+            raise ValueError(f"camera {camera} does not exist: {spec.task} has {self.mj_models[0].ncam} camera(s), "
+                             f"0..{self.mj_models[0].ncam - 1}")
         # Reset reads sizes and joint ranges from the CPU model; identical across members.
         self._task._mj_model = self.mj_models[0]
         models = [mjx.put_model(m, impl="jax") for m in self.mj_models]

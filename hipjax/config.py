@@ -38,6 +38,12 @@ class EnvConfig:
                                 "observations)")
     train_members: tuple[int, ...] | None = knob(None, "member indices (0..7 for A..H) to train on; none: the "
                                                           "family's split, B,C,F,G")
+    obs: str = knob("state", "what the agent sees: the task's state, camera frames (pixels), or both; the "
+                             "training program reads state only until the pixel agents land (issue 14)",
+                    choices=("state", "pixels", "pixels+state"))
+    image_size: int = knob(64, "side of the camera frames in pixels (the paper's 84; smaller is cheaper on a CPU)")
+    camera: int = knob(0, "the model camera the frames come from (the original's camera 0)")
+    frame_stack: int = knob(3, "frames stacked in one pixel observation (the paper's 3)")
 
     def __post_init__(self):
         import envs
@@ -50,6 +56,12 @@ class EnvConfig:
             *_positive_ints(self, "action_repeat"),
             *([] if self.episode_length is None else _positive_ints(self, "episode_length")),
             _in_range(self, "sticky_p", 0.0, 1.0),
+            *_positive_ints(self, "frame_stack"),
+            ("image_size", _is_int(self.image_size, 8), f"must be an integer >= 8, got {self.image_size!r}"),
+            ("camera", _is_int(self.camera, 0), f"must be a camera index >= 0, got {self.camera!r}"),
+            ("obs", self.obs == "state",
+             f"{self.obs!r}: no algorithm here reads frames yet (the pixel agents are issue 14); train on "
+             "state, or take frames from envs.make(name, obs='pixels') directly"),
             ("train_members", members is None or (len(members) >= 1 and len(set(members)) == len(members)
                                                   and all(_is_int(i, 0) and i < 8 for i in members)),
              f"must be distinct member indices in 0..7, got {members}"),

@@ -38,7 +38,7 @@ def preset(name: str, **overrides) -> Config:
         if algo in JOINT_ONLY_ALGOS:
             schedule = dict(update="joint", batch_size=max(1, batch // num_train), updates_per_step=num_train)
         # An EnvConfig given whole is taken as it is; otherwise dm_control's physics.
-        env = env if isinstance(env, EnvConfig) else EnvConfig(name=env_name, fidelity="dmc")
+        env = env if isinstance(env, EnvConfig) else EnvConfig(name=env_name, fidelity="dmc", image_size=84)
         base = Config(env=env, steps=1_000_000, seeds=10,
                       replay_capacity=PAPER_REPLAY // num_train, warmup_steps=1_500, eval_every=10_000,
                       eval_episodes=10, checkpoint_every=10_000, **schedule,

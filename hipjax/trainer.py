@@ -93,7 +93,8 @@ def build(config: Config) -> Program:
     env = config.env
     try:
         family = envs.make(env.name, fidelity=env.fidelity, action_repeat=env.action_repeat,
-                           episode_length=env.episode_length, sticky_p=env.sticky_p)
+                           episode_length=env.episode_length, sticky_p=env.sticky_p, obs=env.obs,
+                           image_size=env.image_size, camera=env.camera, frame_stack=env.frame_stack)
     except ValueError as err:     # envs stands alone; its refusals are usage errors here
         raise ConfigError(f"env: {err}") from err
     return Program(config, family)

@@ -5,7 +5,7 @@ import pytest
 
 import hipjax
 from hipjax.agents import distral, hipbmdp
-from hipjax.config import ALGOS
+from hipjax.config import ALGOS, ConfigError
 
 # shared/REFERENCE.md, "Training setup of the original (multi-task RL)" and the α tables.
 REFERENCE = {
@@ -67,3 +67,14 @@ def test_unknown_preset_and_option_values_are_refused():
         hipjax.replace(hipjax.Config(), algo="distral", update="per_task", **{"baselines.distral_data": "shared"})
     with pytest.raises(ValueError, match="latent model needs an encoder"):
         hipjax.replace(hipjax.Config(), algo="deepmdp", **{"sac.encoder": "none"})
+
+
+def test_pixel_options_are_checked_and_pixels_are_refused_until_the_pixel_agents():
+    assert hipjax.Config.preset("paper", env="cheetah_run_v0").env.image_size == 84   # the paper's frames
+    assert hipjax.Config().env.image_size == 64 and hipjax.Config().env.frame_stack == 3
+    with pytest.raises(ConfigError, match="no algorithm here reads frames yet"):
+        hipjax.EnvConfig(obs="pixels")
+    with pytest.raises(ConfigError, match="image_size"):
+        hipjax.EnvConfig(image_size=4)
+    with pytest.raises(ConfigError, match="frame_stack"):
+        hipjax.EnvConfig(frame_stack=0)
