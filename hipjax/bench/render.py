@@ -18,6 +18,7 @@ from __future__ import annotations
 import datetime
 import json
 import os
+import subprocess
 from collections.abc import Callable
 
 import jax
@@ -25,6 +26,14 @@ import numpy as np
 
 from hipjax.bench.report import _command
 from hipjax.bench.timing import interleaved, machine_info, median, timer
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def _steps_timer(family, k: int, key):
@@ -52,7 +61,8 @@ def render_rows(names, sizes=(64, 84), *, k: int = 20, repeats: int = 3, log: Ca
 
     key = jax.random.PRNGKey(0)
     rows = []
-    record = {"command": _command(), "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+    record = {"command": _command(), "commit": _commit(),
+              "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
               "machine": machine_info(), "loop_steps": k, "members": 8, "repeats": repeats,
               "statistic": "medians of per-round values", "rows": rows}
     for name in names:
@@ -77,7 +87,8 @@ def render_rows(names, sizes=(64, 84), *, k: int = 20, repeats: int = 3, log: Ca
 
 
 def markdown(record: dict) -> str:
-    lines = [f"# Render rows ({record['date']})", "", f"`{record['command']}`", "",
+    lines = [f"# Render rows ({record['date']}, commit {record.get('commit', 'unknown')})", "",
+             f"`{record['command']}`", "",
              f"{record['machine'].get('cpu', '')}; K = {record['loop_steps']} loop steps x 8 members, "
              f"{record['repeats']} interleaved rounds. {record['statistic']}.", "",
              "| family | size | frames/s | frame share of a pixel loop step | pixel loop steps/s "
