@@ -66,7 +66,7 @@ class RenderSpec:
     sky_rgb: np.ndarray      # float32 [3], where the model has no skybox (MuJoCo's black)
     sky_fixed: np.ndarray | None  # float32 [H, W, 3]: the sky behind each pixel of a camera
                                   # whose orientation never changes
-    headlight: tuple         # (ambient, diffuse, specular) as float32 [3] each; active flag
+    headlight: tuple         # (ambient, diffuse, specular) as float32 [3] each
     headlight_active: bool
     lights: tuple            # (id, mjtLightType, mjtCamLight mode, body, target body) per active light
 
@@ -124,12 +124,11 @@ def _plane_texture(mj_model, geoms):
     flags = np.isin(geoms, textured)
     if not textured:
         return None, flags, np.ones(2, np.float32), True
-    textures = {int(tex_of(g)) for g in textured}
-    mats = {int(mj_model.geom_matid[g]) for g in textured}
-    if len(textures) > 1 or len(mats) > 1:
-        raise ValueError("the renderer supports one textured plane material per model")
-    mat = mats.pop()
-    return (_texture_rgb(mj_model, textures.pop()), flags,
+    if len(textured) > 1:
+        raise ValueError("the renderer draws one textured plane per model (DMC's floor); this model has "
+                         f"{len(textured)}")
+    mat = int(mj_model.geom_matid[textured[0]])
+    return (_texture_rgb(mj_model, int(tex_of(textured[0]))), flags,
             mj_model.mat_texrepeat[mat].astype(np.float32), bool(mj_model.mat_texuniform[mat]))
 
 
