@@ -5,6 +5,13 @@
     result.metrics, result.evaluations, result.run_dir, result.state
 """
 
+import os
+
+# MuJoCo reads MUJOCO_GL when it is imported: its renderer (videos, the render checks) needs a
+# headless GL outside a desktop session, and EGL is the one that works here (osmesa also does).
+# A value already set is kept; the Makefile exports the same default.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 from hipjax.config import Config, EnvConfig, HiPBMDPConfig, SACConfig, replace
 from hipjax.trainer import Result, TrainingDiverged, train
 

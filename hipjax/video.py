@@ -174,7 +174,7 @@ def make_video(run_dir: str, *, members=None, episodes: int = 1, size: int = 256
                 small = np.pad(small, [(0, 0), (pad // 2, pad - pad // 2), (0, 0), (0, 0)])
                 frames = np.concatenate([frames, small], axis=2)
             text = (f"{family.members[member]} {family.values[member]:g} {splits.get(member, '')} "
-                    f"return {returns[index]:.0f}")
+                    f"return {returns[index]:.1f}")
             per_episode.append(np.stack([_label(f, text) for f in frames]))
             index += 1
         panels.append(np.concatenate(per_episode, 0))
