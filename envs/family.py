@@ -295,7 +295,7 @@ class Family:
     # -- observations ---------------------------------------------------------------------
     def frame(self, model, env) -> jax.Array:
         """The camera frame of one env, uint8 [H, W, 3]."""
-        return render.render(self.render_spec, model, render.refresh(model, env.data)).rgb
+        return render.render(self.render_spec, model, env.data).rgb
 
     def _first_observation(self, model, env):
         if self.obs == "state":
@@ -335,11 +335,17 @@ class Family:
         inner = jax.vmap(fn, in_axes=(None,) + (0,) * batched_args) if nested else fn
         return jax.vmap(inner, in_axes=(model_axes,) + (0,) * batched_args)
 
+    def _take(self, index):
+        take = lambda leaf, axis: leaf if axis is None else leaf[index]
+        return jax.tree.map(take, self.model, self.model_axes, is_leaf=lambda x: x is None)
+
     def members_model(self, members) -> tuple[mjx.Model, Any]:
         """The batched model of a subset of members (e.g. the training members), with in_axes."""
-        idx = np.asarray([self.member_index(m) for m in members])
-        take = lambda leaf, axis: leaf if axis is None else leaf[idx]
-        return jax.tree.map(take, self.model, self.model_axes, is_leaf=lambda x: x is None), self.model_axes
+        return self._take(np.asarray([self.member_index(m) for m in members])), self.model_axes
+
+    def member_model(self, member) -> mjx.Model:
+        """One member's model, unbatched (as `put_model` of its MjModel, with member A's static fields)."""
+        return self._take(self.member_index(member))
 
     def reset_members(self, model, key: jax.Array, members, envs_per_member: int | None = None) -> FamilyState:
         """Resets the given members (ids, in the order of `model`'s leading axis)."""

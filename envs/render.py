@@ -298,8 +298,9 @@ def _sample_sky(sky, d):
 
 
 def render(spec: RenderSpec, model: mjx.Model, data: mjx.Data) -> Frame:
-    """One camera frame of one model (vmap it over members and envs). `data` must hold current
-    kinematics and camera poses (see `refresh`)."""
+    """One camera frame of one model (vmap it over members and envs), of the state in `data`:
+    kinematics and camera poses are recomputed for its qpos first (`refresh`)."""
+    data = refresh(model, data)
     g = spec.geoms  # grouped by type, so each type's hits are one contiguous block
     cam_mat = data.cam_xmat[spec.camera]
     rays = camera_rays(spec.height, spec.width, model.cam_fovy[spec.camera]).reshape(-1, 3) @ cam_mat.T

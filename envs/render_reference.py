@@ -68,13 +68,12 @@ def compare(family, *, size: int, members=("A", "H"), camera: int = 0, seed: int
     same = family.render_spec is not None and family.image_size == size and family.camera == camera
     spec = family.render_spec if same else render.RenderSpec.of(
         family.mj_models[0], height=size, width=size, camera=camera)
-    draw = jax.jit(lambda m, d: render.render(spec, m, render.refresh(m, d)))
+    draw = jax.jit(lambda m, d: render.render(spec, m, d))
     rows = []
     for member in members:
         i = family.member_index(member)
         mj_model = family.mj_models[i]
-        model = jax.tree.map(lambda leaf, axis: leaf if axis is None else leaf[i], family.model,
-                             family.model_axes, is_leaf=lambda x: x is None)
+        model = family.member_model(i)
         data = random_state(mj_model, seed + i, steps)
         frame = draw(model, mjx.put_data(mj_model, data, impl="jax"))
         rgb, depth, geom = reference_frames(mj_model, data.qpos, height=size, width=size, camera=camera)

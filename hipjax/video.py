@@ -61,7 +61,7 @@ def record_episodes(program, agent, members: list[int], episodes: int, key, agen
     model, _ = family.members_model(ids)
     spec = None if agent_view is None else render.RenderSpec.of(
         family.mj_models[0], height=agent_view, width=agent_view, camera=family.camera)
-    frame = jax.vmap(lambda m, env: render.render(spec, m, render.refresh(m, env.data)).rgb,
+    frame = jax.vmap(lambda m, env: render.render(spec, m, env.data).rgb,
                      in_axes=(family.model_axes, 0))
 
     def run(key):

@@ -54,11 +54,10 @@ def test_each_member_is_drawn_with_its_own_geometry(family, name):
     data = render_reference.random_state(a, seed=0)
     ids = [mujoco.mj_name2id(a, mujoco.mjtObj.mjOBJ_GEOM, g) for g in VARIED_GEOMS[name]]
     spec = render.RenderSpec.of(a, height=64, width=64)
-    draw = jax.jit(lambda m, d: render.render(spec, m, render.refresh(m, d)).geom)
+    draw = jax.jit(lambda m, d: render.render(spec, m, d).geom)
     pixels = {}
     for label, i, mj_model in (("A", 0, a), ("H", 7, h)):
-        model = jax.tree.map(lambda leaf, axis: leaf if axis is None else leaf[i], fam.model, fam.model_axes,
-                             is_leaf=lambda x: x is None)
+        model = fam.member_model(i)
         ours = np.asarray(draw(model, mjx.put_data(mj_model, data, impl="jax")))
         _, _, theirs = render_reference.reference_frames(mj_model, data.qpos, height=64, width=64)
         pixels[label] = (np.isin(ours, ids).sum(), np.isin(theirs, ids).sum())
@@ -78,8 +77,7 @@ def test_pixel_observations_are_rendered_inside_the_jitted_step(family):
     assert "callback" not in jaxpr and "pure_callback" not in jaxpr
     stepped = fam.step(state, action)
     assert np.array_equal(stepped.obs[..., :6], state.obs[..., 3:])
-    model = jax.tree.map(lambda leaf, axis: leaf if axis is None else leaf[3], fam.model, fam.model_axes,
-                         is_leaf=lambda x: x is None)
+    model = fam.member_model(3)
     newest = fam.frame(model, jax.tree.map(lambda x: x[3], stepped.env))
     assert np.array_equal(stepped.obs[3, ..., 6:], newest)
     for _ in range(10):
