@@ -89,7 +89,8 @@ class Program:
         agent = self.algo.init(k_agent)
         return SeedState(
             env=env, agent=agent,
-            replay=replay_lib.init(t, cfg.replay_capacity, fam.obs_spec, fam.action_size),
+            replay=replay_lib.init(t, cfg.replay_capacity, fam.obs_spec, fam.action_size,
+                                  episode_length=fam.episode_length),
             key=key,
             episode_return=jnp.zeros((t,), jnp.float32),
             last_return=jnp.full((t,), jnp.nan, jnp.float32),
@@ -132,7 +133,7 @@ class Program:
             obs=obs, action=action, reward=env.reward, next_obs=env.next_obs,
             terminated=env.terminated.astype(jnp.float32), truncated=env.truncated.astype(jnp.float32),
             member=env.member)
-        replay = replay_lib.add(s.replay, transition)
+        replay = replay_lib.add(s.replay, transition, episode_step=s.env.t)
 
         updating = step >= cfg.warmup_steps
         updates = lambda agent, key: self._updates(agent, replay, key, step)

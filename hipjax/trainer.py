@@ -164,11 +164,16 @@ def memory_check(program: Program, key, available: int | None = None) -> dict:
     # The chunk donates its input, but its evaluation and checkpoint copies need room too.
     if have is not None and need > 0.8 * have:
         cfg = program.config
+        # The replay grows linearly with its capacity; the rest of the state does not.
+        fits = int(cfg.replay_capacity * (0.8 * have - (need - replay)) / replay)
+        lower = (f"lower --replay_capacity to at most {fits}" if fits >= cfg.batch_size else "lower --replay_capacity")
         raise ConfigError(
             f"the train state needs {need / 2**30:.1f} GiB ({replay / 2**30:.1f} GiB of it the replay: "
             f"replay_capacity {cfg.replay_capacity} x {len(program.train_members)} members x {cfg.seeds} seeds), "
-            f"more than 80% of the {have / 2**30:.1f} GiB available; lower --replay_capacity or --seeds")
-    stored = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract.seeds.replay.data))
+            f"more than 80% of the {have / 2**30:.1f} GiB available; {lower}, or --seeds"
+            + (", or --env.image_size" if program.family.obs != "state" else ""))
+    stored = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves((abstract.seeds.replay.data,
+                                                                       abstract.seeds.replay.frames)))
     per_member = stored // (program.config.seeds * len(program.train_members))
     return {"state_bytes": int(need), "replay_bytes": int(replay), "replay_bytes_per_member": int(per_member)}
 
