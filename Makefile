@@ -1,4 +1,4 @@
-# hipjax: `make install`, `make test`, `make train ENV=walker_run_v1`, `make bench ENV=walker_run_v1`
+# hipjax: `make install`, `make test`, `make train ENV=walker_run_v1 [OBS=pixels]`, `make bench ENV=walker_run_v1`
 PYTHON ?= python3.11
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -7,9 +7,10 @@ ALGO ?= sac
 STEPS ?=
 SEEDS ?=
 OUT ?=
+OBS ?=
 export MUJOCO_GL ?= egl
 
-TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT))
+TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT)) $(if $(OBS),--obs $(OBS))
 
 .PHONY: install test train bench lint video render-check
 

@@ -61,6 +61,12 @@ class EnvSpec(NamedTuple):
     action_size: int
     episode_length: int
 
+    @property
+    def obs_spec(self):
+        import jax
+
+        return jax.ShapeDtypeStruct(self.obs_shape, self.obs_dtype)
+
     @classmethod
     def of(cls, family) -> EnvSpec:
         spec = family.obs_spec

@@ -20,7 +20,8 @@ EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM
 EXIT_CODES = (f"exit status: 0 done; {EXIT_FAILURE} the run failed (e.g. training diverged; the last checkpoint "
               f"is kept); {EXIT_USAGE} a usage error (bad flag or value, unknown name, run directory in use or "
               f"without a checkpoint): nothing was done; {EXIT_INTERRUPTED} interrupted (Ctrl-C, SIGTERM).")
-_SHORTCUTS = {"env.name": "env"}  # --env NAME is the family; --env.fidelity etc. set the rest
+# --env NAME is the family (--env.fidelity etc. set the rest); --obs pixels trains on frames.
+_SHORTCUTS = {"env.name": "env", "env.obs": "obs"}
 
 
 class _Parser(argparse.ArgumentParser):

@@ -38,8 +38,8 @@ class EnvConfig:
                                 "observations)")
     train_members: tuple[int, ...] | None = knob(None, "member indices (0..7 for A..H) to train on; none: the "
                                                           "family's split, B,C,F,G")
-    obs: str = knob("state", "what the agent sees: the task's state, camera frames (pixels), or both; the "
-                             "training program reads state only until the pixel agents land (issue 14)",
+    obs: str = knob("state", "what the agent sees: the task's state or camera frames (pixels; both together only "
+                             "through envs.make)",
                     choices=("state", "pixels", "pixels+state"))
     image_size: int = knob(64, "side of the camera frames in pixels (the paper's 84; smaller is cheaper on a CPU)")
     camera: int = knob(0, "the model camera the frames come from (the original's camera 0)")
@@ -59,9 +59,9 @@ class EnvConfig:
             *_positive_ints(self, "frame_stack"),
             ("image_size", _is_int(self.image_size, 8), f"must be an integer >= 8, got {self.image_size!r}"),
             ("camera", _is_int(self.camera, 0), f"must be a camera index >= 0, got {self.camera!r}"),
-            ("obs", self.obs == "state",
-             f"{self.obs!r}: no algorithm here reads frames yet (the pixel agents are issue 14); train on "
-             "state, or take frames from envs.make(name, obs='pixels') directly"),
+            ("obs", self.obs != "pixels+state",
+             "'pixels+state': the agents read one observation, state or pixels; train on either, or take "
+             "both from envs.make(name, obs='pixels+state') directly"),
             ("train_members", members is None or (len(members) >= 1 and len(set(members)) == len(members)
                                                   and all(_is_int(i, 0) and i < 8 for i in members)),
              f"must be distinct member indices in 0..7, got {members}"),
@@ -85,8 +85,15 @@ class SACConfig:
     target_update_period: int = knob(2, "loop steps between target updates (critics and φ)")
     log_std_min: float = knob(-10.0, "lower bound of the actor's log standard deviation")
     log_std_max: float = knob(2.0, "upper bound of the actor's log standard deviation")
-    encoder: str = knob("mlp", "φ(o): mlp = obs -> encoder_hidden -> latent_dim -> LayerNorm -> tanh, trained by "
-                               "the critic (and the model losses); none = raw observations", choices=("mlp", "none"))
+    encoder: str = knob("auto", "φ(o), trained by the critic (and the model losses): mlp = state -> encoder_hidden -> "
+                                "latent_dim -> LayerNorm -> tanh; conv = frames -> the paper's conv_layers 3x3 convs "
+                                "-> latent_dim -> LayerNorm -> tanh; none = raw state; auto = conv on pixels, mlp on "
+                                "state", choices=("auto", "mlp", "conv", "none"))
+    conv_filters: int = knob(32, "filters of each 3x3 conv of the pixel encoder (and decoder)")
+    conv_layers: int = knob(4, "3x3 convs of the pixel encoder: one of stride 2, then stride 1")
+    conv_gradient: str = knob("patches", "how a conv's kernel gradient is formed: image patches and a batched matrix "
+                                         "product, or XLA's own (slower on CPU; make bench --pixels)",
+                              choices=("patches", "lax"))
     encoder_hidden: tuple[int, ...] = knob((256,), "hidden widths of the encoder φ")
     latent_dim: int = knob(50, "size of the latent state z = φ(o)")
     encoder_tau: float = knob(0.05, "Polyak rate of the target encoder (the original's 0.05)")
@@ -95,7 +102,8 @@ class SACConfig:
         object.__setattr__(self, "hidden", tuple(self.hidden))
         object.__setattr__(self, "encoder_hidden", tuple(self.encoder_hidden))
         _validate(self, "sac.", [
-            _widths(self, "hidden"), _widths(self, "encoder_hidden"), *_positive_ints(self, "latent_dim"),
+            _widths(self, "hidden"), _widths(self, "encoder_hidden"),
+            *_positive_ints(self, "latent_dim", "conv_filters", "conv_layers"),
             _in_range(self, "encoder_tau", 0.0, 1.0, lo_open=True),
             *_positive(self, "actor_lr", "critic_lr", "alpha_lr", "init_temperature"),
             _in_range(self, "alpha_beta1", 0.0, 1.0, hi_open=True), _in_range(self, "discount", 0.0, 1.0, hi_open=True),
@@ -140,6 +148,8 @@ class HiPBMDPConfig:
     model_lr: float = knob(1e-3, "Adam learning rate of φ, ψ, T and the reward model on the model losses")
     model_weight: float = knob(1.0, "weight of the dynamics loss L_T")
     reward_weight: float = knob(1.0, "weight of the reward loss")
+    decoder_weight: float = knob(1.0, "weight of the next-frame reconstruction loss on pixels (the original's: the "
+                                      "stack decoded from T's predicted latent, MSE to its 5-bit dequantised target)")
     fewshot_transitions: int = knob(100, "transitions collected per held-out member to fit θ few-shot")
     fewshot_steps: int = knob(100, "gradient steps of the few-shot θ fit")
     fewshot_lr: float = knob(1e-2, "Adam learning rate of the few-shot θ fit")
@@ -151,6 +161,7 @@ class HiPBMDPConfig:
             *_positive(self, "model_lr", "fewshot_lr"),
             _in_range(self, "model_weight", 0.0, float("inf"), hi_open=True),
             _in_range(self, "reward_weight", 0.0, float("inf"), hi_open=True),
+            _in_range(self, "decoder_weight", 0.0, float("inf"), hi_open=True),
         ])
 
 
@@ -238,7 +249,14 @@ class Config:
             ("baselines.distral_data", self.baselines.distral_data != "shared" or self.update == "joint",
              "'shared' draws each task learner's batch from all members' rows and needs update='joint'"),
             ("sac.encoder", not REGISTRY[self.algo].latent_model or self.sac.encoder != "none",
-             f"{self.algo}'s latent model needs an encoder: set sac.encoder='mlp'"),
+             f"{self.algo}'s latent model needs an encoder: set sac.encoder='auto'"),
+            ("sac.encoder", self.sac.encoder in ("auto", "conv" if self.env.obs == "pixels" else "mlp")
+             or (self.sac.encoder == "none" and self.env.obs == "state"),
+             f"{self.sac.encoder!r} cannot read env.obs={self.env.obs!r}: frames need 'conv', state 'mlp' or "
+             "'none' ('auto' picks)"),
+            ("sac.conv_layers", self.env.obs != "pixels" or networks_fit(self),
+             f"({self.sac.conv_layers}) leaves no feature map on {self.env.image_size}-pixel frames; use fewer "
+             "layers or a larger env.image_size"),
             ("steps", self.steps % self.chunk_steps == 0,
              f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.steps}"),
             ("eval_every", self.eval_every % self.chunk_steps == 0,
@@ -265,6 +283,13 @@ class Config:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def networks_fit(config: Config) -> bool:
+    """Whether the pixel encoder's convolutions leave at least a 1x1 feature map."""
+    from hipjax.networks import conv_output_side
+
+    return conv_output_side(config.env.image_size, config.sac.conv_layers) >= 1
 
 
 def _from_dict(cls, data: dict):

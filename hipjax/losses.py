@@ -94,3 +94,11 @@ def gaussian_nll(mean: jax.Array, std: jax.Array, target: jax.Array) -> jax.Arra
     scale of a per-dimension MSE), constant dropped."""
     chex.assert_equal_shape([mean, std, target])
     return jnp.mean(0.5 * ((target - mean) / std) ** 2 + jnp.log(std), axis=-1)
+
+
+def dequantised_frames(key: jax.Array, frames: jax.Array, bits: int = 5) -> jax.Array:
+    """The reconstruction target of SAC-AE and the original: uint8 frames quantised to `bits`
+    bits, uniform noise within each bin, shifted to [-0.5, 0.5)."""
+    bins = 2 ** bits
+    x = jnp.floor(frames.astype(jnp.float32) / 2 ** (8 - bits)) / bins
+    return x + jax.random.uniform(key, frames.shape) / bins - 0.5

@@ -1,11 +1,14 @@
-"""Flax modules. Each takes any feature vector, so an agent may feed raw observations (SAC) or
-[φ(o), θ] (HiP-BMDP) to the same actor and critic."""
+"""Flax modules. Actor and critic take any feature vector, so an agent may feed raw observations
+(SAC) or [φ(o), θ] (HiP-BMDP) to the same actor and critic; the encoders map observations
+(state vectors or stacked frames) to φ(o)."""
 
 from __future__ import annotations
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from hipjax import conv
 
 
 # The original (SAC-AE, mtrl) initialises linear layers orthogonally. Orthogonal init needs a
@@ -100,3 +103,63 @@ class GaussianDynamics(nn.Module):
             return out, jnp.ones_like(out)
         mean, raw = jnp.split(out, 2, axis=-1)
         return mean, self.std_min + (self.std_max - self.std_min) * nn.sigmoid(raw)
+
+
+def _conv_kernel(module: nn.Module, name: str, cin: int, cout: int) -> tuple[jax.Array, jax.Array]:
+    kernel = module.param(name, nn.initializers.lecun_normal(), (3, 3, cin, cout))
+    return kernel, module.param(f"{name}_bias", nn.initializers.zeros, (cout,))
+
+
+class PixelEncoder(nn.Module):
+    """φ(o) on stacked frames (uint8 [..., H, W, 3k]), the original's: /255, conv 3×3 with
+    `filters` filters (stride 2, then stride 1), ReLU after each, flatten, linear to the latent,
+    LayerNorm, tanh. `gradient` picks the kernel-gradient formulation (hipjax.conv)."""
+
+    filters: int
+    layers: int
+    latent_dim: int
+    gradient: str = "patches"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        lead = obs.shape[:-3]
+        x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0
+        for i in range(self.layers):
+            kernel, bias = _conv_kernel(self, f"conv_{i}", x.shape[-1], self.filters)
+            x = nn.relu(conv.conv2d(x, kernel, 2 if i == 0 else 1, self.gradient) + bias)
+        x = _dense(self.latent_dim)(x.reshape(x.shape[0], -1))
+        return jnp.tanh(nn.LayerNorm()(x)).reshape(lead + (self.latent_dim,))
+
+
+def conv_output_side(image_size: int, layers: int) -> int:
+    """Side of PixelEncoder's last feature map: stride 2, then layers − 1 of stride 1."""
+    return (image_size - 3) // 2 + 1 - 2 * (layers - 1)
+
+
+class PixelDecoder(nn.Module):
+    """The original's reconstruction decoder (SAC-AE's): linear to `filters` maps of the
+    encoder's last side, ReLU, transposed convs 3×3 of stride 1 with ReLU, and a last one of
+    stride 2 to the frames' side, `channels` wide (the whole stack). Output in [-0.5, 0.5]
+    units, unbounded."""
+
+    filters: int
+    layers: int
+    image_size: int
+    channels: int
+    gradient: str = "patches"
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> jax.Array:
+        side = conv_output_side(self.image_size, self.layers)
+        lead = z.shape[:-1]
+        x = nn.relu(_dense(self.filters * side * side)(z.reshape(-1, z.shape[-1])))
+        x = x.reshape(-1, side, side, self.filters)
+        for i in range(self.layers - 1):
+            kernel, bias = _conv_kernel(self, f"deconv_{i}", self.filters, self.filters)
+            x = nn.relu(conv.conv2d(conv.upsample_input(x, 3, 1), kernel, 1, self.gradient) + bias)
+        # Stride 2 back to the frames' side: output_padding 1 for an even side (84 -> 41 -> 84).
+        first_side = (self.image_size - 3) // 2 + 1
+        kernel, bias = _conv_kernel(self, f"deconv_{self.layers - 1}", self.filters, self.channels)
+        x = conv.conv2d(conv.upsample_input(x, 3, 2, self.image_size - 2 * first_side - 1), kernel, 1,
+                        self.gradient) + bias
+        return x.reshape(lead + x.shape[1:])

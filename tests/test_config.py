@@ -69,11 +69,12 @@ def test_unknown_preset_and_option_values_are_refused():
         hipjax.replace(hipjax.Config(), algo="deepmdp", **{"sac.encoder": "none"})
 
 
-def test_pixel_options_are_checked_and_pixels_are_refused_until_the_pixel_agents():
+def test_pixel_options_are_checked():
     assert hipjax.Config.preset("paper", env="cheetah_run_v0").env.image_size == 84   # the paper's frames
     assert hipjax.Config().env.image_size == 64 and hipjax.Config().env.frame_stack == 3
-    with pytest.raises(ConfigError, match="no algorithm here reads frames yet"):
-        hipjax.EnvConfig(obs="pixels")
+    assert hipjax.EnvConfig(obs="pixels").obs == "pixels"
+    with pytest.raises(ConfigError, match="agents read one observation"):
+        hipjax.EnvConfig(obs="pixels+state")
     with pytest.raises(ConfigError, match="image_size"):
         hipjax.EnvConfig(image_size=4)
     with pytest.raises(ConfigError, match="frame_stack"):

@@ -40,17 +40,17 @@ class CombinedSACState:
 class GradientCombinedSAC:
     """Multi-task SAC whose per-task gradients are combined by `combiner` (pcgrad, gradnorm)."""
 
-    def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...],
+    def __init__(self, config: Config, obs_spec, action_size: int, train_members: tuple[int, ...],
                  combiner: str):
         if combiner not in ("pcgrad", "gradnorm"):
             raise ValueError(f"the combiner is pcgrad or gradnorm, not {combiner!r}")
         self.kind, self.cfg, self.b = combiner, config.sac, config.baselines
-        self.obs_size, self.action_size = obs_size, action_size
+        self.obs_spec, self.action_size = obs_spec, action_size
         self.train_members = tuple(train_members)
         self.num_tasks = len(self.train_members)
 
     def init(self, key: jax.Array) -> CombinedSACState:
-        state = sac.init(key, self.obs_size, self.action_size, self.cfg)
+        state = sac.init(key, self.obs_spec, self.action_size, self.cfg)
         if self.kind == "gradnorm":
             weights = lambda: optim.gradnorm_init(self.num_tasks, self.b.gradnorm_lr)
             return CombinedSACState(sac=state, critic_weights=weights(), actor_weights=weights())
@@ -127,7 +127,7 @@ class GradientCombinedSAC:
 
 def algorithm(config: Config, env, train_members, combiner: str) -> Algorithm:
     """The registry's builder of pcgrad and gradnorm."""
-    agent = GradientCombinedSAC(config, env.obs_shape[-1], env.action_size, train_members, combiner)
+    agent = GradientCombinedSAC(config, env.obs_spec, env.action_size, train_members, combiner)
     return Algorithm(init=agent.init, update=agent.update,
                      act=lambda state, obs, member, key, deterministic, acting=(): agent.act(
                          state, obs, member, key, deterministic))

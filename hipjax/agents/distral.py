@@ -94,9 +94,9 @@ class DistralState:
 class Distral:
     """The task SACs, π0 and their losses for one config."""
 
-    def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...]):
+    def __init__(self, config: Config, obs_spec, action_size: int, train_members: tuple[int, ...]):
         self.cfg, self.b = config.sac, config.baselines
-        self.obs_size, self.action_size = obs_size, action_size
+        self.obs_spec, self.action_size = obs_spec, action_size
         self.train_members = tuple(int(m) for m in train_members)
         self.num_tasks = len(self.train_members)
         self.alpha_distral = distral_alpha(config)
@@ -108,11 +108,11 @@ class Distral:
 
     def init(self, key: jax.Array) -> DistralState:
         k_tasks, k_central = jax.random.split(key)
-        tasks = jax.vmap(lambda k: sac.init(k, self.obs_size, self.action_size, self.cfg))(
+        tasks = jax.vmap(lambda k: sac.init(k, self.obs_spec, self.action_size, self.cfg))(
             jax.random.split(k_tasks, self.num_tasks))
         k_encoder, k_actor = jax.random.split(k_central)
-        central = {"encoder": sac.init_encoder(k_encoder, self.obs_size, self.cfg),
-                   "actor": self.actor.init(k_actor, jnp.zeros((1, sac.feature_size(self.cfg, self.obs_size))))}
+        central = {"encoder": sac.init_encoder(k_encoder, self.obs_spec, self.cfg),
+                   "actor": self.actor.init(k_actor, jnp.zeros((1, sac.feature_size(self.cfg, self.obs_spec))))}
         return DistralState(tasks=tasks, central_params=central, central_opt_state=self.central_opt.init(central))
 
     def central_policy(self, central_params, obs: jax.Array):
@@ -230,7 +230,7 @@ class Distral:
 
 def algorithm(config: Config, env, train_members) -> Algorithm:
     """The registry's builder."""
-    agent = Distral(config, env.obs_shape[-1], env.action_size, train_members)
+    agent = Distral(config, env.obs_spec, env.action_size, train_members)
     return Algorithm(init=agent.init, update=agent.update,
                      act=lambda state, obs, member, key, deterministic, acting=(): agent.act(
                          state, obs, member, key, deterministic))

@@ -26,7 +26,7 @@ from hipjax import algorithms, evaluate, losses
 from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import Config, ConfigError
-from hipjax.networks import MLP, GaussianDynamics, TaskEncoder
+from hipjax.networks import MLP, GaussianDynamics, PixelDecoder, TaskEncoder
 from hipjax.optim import gradient_step
 from hipjax.types import Transition, check_update_batch
 
@@ -54,7 +54,8 @@ class HiPBMDPState:
     psi_params: Any               # {} for deepmdp
     dynamics_params: Any
     reward_params: Any
-    model_opt_state: Any          # Adam over {φ, ψ, T, R} for the model losses
+    model_opt_state: Any          # Adam over {φ, ψ, T, R, D} for the model losses
+    decoder_params: Any = None    # D, the next-frame decoder (pixels only; {} on state)
 
 
 def _norm(tree) -> jax.Array:
@@ -65,14 +66,14 @@ class HiPBMDP:
     """HiP-BMDP's modules and optimisers for one config (φ, ψ, T, R and the SAC parts), as pure
     functions of explicit parameters; `task_encoder=False` is DeepMDP."""
 
-    def __init__(self, config: Config, obs_size: int, action_size: int, train_members: tuple[int, ...]):
+    def __init__(self, config: Config, obs_spec, action_size: int, train_members: tuple[int, ...]):
         config = algorithms.resolved(config)     # deepmdp: no ψ; nobisim: α_ψ = 0
         h = config.hipbmdp
         self.config, self.h, self.sac_cfg = config, h, config.sac
         if config.sac.encoder == "none":
             raise ConfigError(f"{config.algo}: the latent model T(z, a, θ) needs an encoder φ; set "
-                             "sac.encoder='mlp'")
-        self.obs_size, self.action_size = obs_size, action_size
+                             "sac.encoder='auto'")
+        self.obs_spec, self.action_size = obs_spec, action_size
         self.latent_dim = config.sac.latent_dim
         self.train_members = tuple(train_members)
         self.task_encoder = h.task_encoder
@@ -86,27 +87,37 @@ class HiPBMDP:
         self.dynamics = GaussianDynamics(h.model_hidden, self.latent_dim, learn_std=h.model_loss == "nll")
         self.reward = MLP((h.model_hidden,), 1)
         self.model_opt = optax.adam(h.model_lr)
+        # The original's reconstruction (SAC-AE's decoder, also in its DeepMDP): the whole next
+        # stack decoded from T's predicted latent, on pixels only.
+        self.decoder = None
+        if sac.is_frames(obs_spec.dtype) and h.decoder_weight > 0:
+            c = config.sac
+            self.decoder = PixelDecoder(c.conv_filters, c.conv_layers, obs_spec.shape[0], obs_spec.shape[-1],
+                                        c.conv_gradient)
 
     # -- parameters -------------------------------------------------------------------------
     def init(self, key: jax.Array) -> HiPBMDPState:
-        k_sac, k_psi, k_dyn, k_rew = jax.random.split(key, 4)
+        k_sac, k_psi, k_dyn, k_rew, k_dec = jax.random.split(key, 5)
         z, a = jnp.zeros((1, self.latent_dim)), jnp.zeros((1, self.action_size))
         theta = jnp.zeros((1, self.theta_dim))
-        sac_state = sac.init(k_sac, self.obs_size, self.action_size, self.sac_cfg, context_size=self.theta_dim)
+        sac_state = sac.init(k_sac, self.obs_spec, self.action_size, self.sac_cfg, context_size=self.theta_dim)
         psi_params = self.psi.init(k_psi, jnp.zeros((1,), jnp.int32)) if self.task_encoder else {}
         dynamics_params = self.dynamics.init(k_dyn, z, a, theta)
         reward_params = self.reward.init(k_rew, jnp.concatenate([z, theta], -1))
-        model_params = self._model_params(sac_state.encoder_params, psi_params, dynamics_params, reward_params)
+        decoder_params = self.decoder.init(k_dec, z) if self.decoder is not None else {}
+        model_params = self._model_params(sac_state.encoder_params, psi_params, dynamics_params, reward_params,
+                                          decoder_params)
         return HiPBMDPState(sac=sac_state, psi_params=psi_params, dynamics_params=dynamics_params,
-                            reward_params=reward_params, model_opt_state=self.model_opt.init(model_params))
+                            reward_params=reward_params, model_opt_state=self.model_opt.init(model_params),
+                            decoder_params=decoder_params)
 
     @staticmethod
-    def _model_params(encoder, psi, dynamics, reward) -> dict:
-        return {"encoder": encoder, "psi": psi, "dynamics": dynamics, "reward": reward}
+    def _model_params(encoder, psi, dynamics, reward, decoder) -> dict:
+        return {"encoder": encoder, "psi": psi, "dynamics": dynamics, "reward": reward, "decoder": decoder}
 
     def model_params(self, agent: HiPBMDPState) -> dict:
         return self._model_params(agent.sac.encoder_params, agent.psi_params, agent.dynamics_params,
-                                  agent.reward_params)
+                                  agent.reward_params, agent.decoder_params)
 
     def encode(self, encoder_params, obs) -> jax.Array:
         return sac.encode(self.sac_cfg, encoder_params, obs)
@@ -152,8 +163,9 @@ class HiPBMDP:
         reward_pred = self.reward.apply(reward_params, jnp.concatenate([mean, theta], -1))[..., 0]
         return transition, (reward_pred - reward) ** 2
 
-    def fit_losses(self, model_params, batch: Transition) -> tuple[jax.Array, dict]:
-        """model_weight·L_T + reward_weight·L_R on a [T, B] batch (batch means)."""
+    def fit_losses(self, model_params, batch: Transition, key=None) -> tuple[jax.Array, dict]:
+        """model_weight·L_T + reward_weight·L_R (+ decoder_weight·L_rec on pixels) on a [T, B]
+        batch (batch means); `key` draws the reconstruction target's dequantisation noise."""
         z = self.encode(model_params["encoder"], batch.obs)
         z_next = jax.lax.stop_gradient(self.encode(model_params["encoder"], batch.next_obs))
         theta = self.theta(model_params["psi"], batch.member)
@@ -161,11 +173,21 @@ class HiPBMDP:
             model_params["dynamics"], model_params["reward"], z, batch.action, theta, z_next, batch.reward)
         transition, reward = jnp.mean(transition), jnp.mean(reward)
         total = self.h.model_weight * transition + self.h.reward_weight * reward
-        return total, {"model_loss": transition, "reward_loss": reward}
+        metrics = {"model_loss": transition, "reward_loss": reward}
+        if self.decoder is not None:
+            if key is None:
+                raise ValueError("the reconstruction loss needs a key for its target's dequantisation noise")
+            predicted, _ = self.dynamics.apply(model_params["dynamics"], z, batch.action, theta)
+            reconstruction = self.decoder.apply(model_params["decoder"], predicted)
+            target = losses.dequantised_frames(key, batch.next_obs)
+            metrics["reconstruction_loss"] = jnp.mean((reconstruction - target) ** 2)
+            total = total + self.h.decoder_weight * metrics["reconstruction_loss"]
+        return total, metrics
 
     def model_losses(self, model_params, batch: Transition, key, sac_state=None) -> tuple[jax.Array, dict]:
         """The whole model objective: fit_losses + α_ψ·L_bisim."""
-        total, metrics = self.fit_losses(model_params, batch)
+        key, k_fit = jax.random.split(key)
+        total, metrics = self.fit_losses(model_params, batch, k_fit)
         if self.task_encoder:
             bisim = self.bisim_loss(model_params, batch, key, sac_state)
             total = total + self.alpha_psi * bisim
@@ -209,7 +231,8 @@ class HiPBMDP:
         """One Adam step of {φ, ψ, T, R} on the model objective. ψ's gradient is split into the fit
         and the bisimulation parts to report the bisimulation term's share of it."""
         model_params = self.model_params(agent)
-        (_, metrics), grads = jax.value_and_grad(self.fit_losses, has_aux=True)(model_params, batch)
+        key, k_fit = jax.random.split(key)
+        (_, metrics), grads = jax.value_and_grad(self.fit_losses, has_aux=True)(model_params, batch, k_fit)
         if self.task_encoder:
             bisim_of_psi = lambda psi: self.bisim_loss({**model_params, "psi": psi}, batch, key, agent.sac)
             bisim, g_bisim = jax.value_and_grad(bisim_of_psi)(model_params["psi"])
@@ -226,7 +249,8 @@ class HiPBMDP:
             edit_updates=freeze if self.task_encoder and self.h.freeze_psi else None)
         agent = agent.replace(sac=agent.sac.replace(encoder_params=model_params["encoder"]),
                               psi_params=model_params["psi"], dynamics_params=model_params["dynamics"],
-                              reward_params=model_params["reward"], model_opt_state=model_opt_state)
+                              reward_params=model_params["reward"], model_opt_state=model_opt_state,
+                              decoder_params=model_params["decoder"])
         return agent, metrics
 
     # -- the update ---------------------------------------------------------------------------
@@ -250,7 +274,7 @@ class HiPBMDP:
 def algorithm(config: Config, env, train_members) -> Algorithm:
     """The registry's builder (hipbmdp and its variants). With ψ, held-out members adapt before
     their evaluation: few-shot θ (`evaluate.fewshot_theta`)."""
-    model = HiPBMDP(config, env.obs_shape[-1], env.action_size, train_members)
+    model = HiPBMDP(config, env.obs_spec, env.action_size, train_members)
     adapt = None
     if model.task_encoder:
         evaluate.check_unroll_window(config, env.episode_length)

@@ -23,7 +23,7 @@ from flax import struct
 from hipjax import losses
 from hipjax.algorithms import Algorithm
 from hipjax.config import SACConfig
-from hipjax.networks import StateEncoder, TanhGaussianActor, TwinCritic
+from hipjax.networks import PixelEncoder, StateEncoder, TanhGaussianActor, TwinCritic
 from hipjax.optim import gradient_step
 from hipjax.schedule import cond_or_zero_metrics, periodic
 from hipjax.types import Transition, check_update_batch
@@ -60,26 +60,40 @@ def _encoder_optimizer(cfg: SACConfig):
     return optax.adam(cfg.critic_lr)
 
 
-def encoder_module(cfg: SACConfig) -> StateEncoder:
+def is_frames(obs_dtype) -> bool:
+    """Stacked camera frames arrive as uint8; state vectors as floats."""
+    return jnp.dtype(obs_dtype) == jnp.uint8
+
+
+def encoder_kind(cfg: SACConfig, obs_dtype) -> str:
+    """`sac.encoder`, or with "auto" the observation's own: conv for frames, mlp for state."""
+    if cfg.encoder != "auto":
+        return cfg.encoder
+    return "conv" if is_frames(obs_dtype) else "mlp"
+
+
+def encoder_module(cfg: SACConfig, obs_dtype=jnp.float32):
+    if encoder_kind(cfg, obs_dtype) == "conv":
+        return PixelEncoder(cfg.conv_filters, cfg.conv_layers, cfg.latent_dim, cfg.conv_gradient)
     return StateEncoder(cfg.encoder_hidden, cfg.latent_dim)
 
 
-def feature_size(cfg: SACConfig, obs_size: int) -> int:
+def feature_size(cfg: SACConfig, obs_spec: jax.ShapeDtypeStruct) -> int:
     """Width of φ(o): the latent, or the observation itself without an encoder."""
-    return obs_size if cfg.encoder == "none" else cfg.latent_dim
+    return obs_spec.shape[-1] if encoder_kind(cfg, obs_spec.dtype) == "none" else cfg.latent_dim
 
 
-def init_encoder(key: jax.Array, obs_size: int, cfg: SACConfig):
-    if cfg.encoder == "none":
+def init_encoder(key: jax.Array, obs_spec: jax.ShapeDtypeStruct, cfg: SACConfig):
+    if encoder_kind(cfg, obs_spec.dtype) == "none":
         return {}
-    return encoder_module(cfg).init(key, jnp.zeros((1, obs_size)))
+    return encoder_module(cfg, obs_spec.dtype).init(key, jnp.zeros((1,) + tuple(obs_spec.shape), obs_spec.dtype))
 
 
 def encode(cfg: SACConfig, encoder_params, obs: jax.Array) -> jax.Array:
     """φ(o) [..., F]."""
-    if cfg.encoder == "none":
+    if encoder_kind(cfg, obs.dtype) == "none":
         return obs
-    return encoder_module(cfg).apply(encoder_params, obs)
+    return encoder_module(cfg, obs.dtype).apply(encoder_params, obs)
 
 
 def features(cfg: SACConfig, encoder_params, obs: jax.Array, context: jax.Array | None = None) -> jax.Array:
@@ -88,15 +102,17 @@ def features(cfg: SACConfig, encoder_params, obs: jax.Array, context: jax.Array 
     return z if context is None else jnp.concatenate([z, jax.lax.stop_gradient(context)], -1)
 
 
-def init(key: jax.Array, obs_size: int, action_size: int, cfg: SACConfig, context_size: int = 0) -> SACState:
-    """Networks for observations of width `obs_size`, plus `context_size` extra features."""
+def init(key: jax.Array, obs_spec: jax.ShapeDtypeStruct, action_size: int, cfg: SACConfig,
+         context_size: int = 0) -> SACState:
+    """Networks for observations of `obs_spec` (one observation's shape and dtype), plus
+    `context_size` extra features."""
     actor, critic = _networks(cfg, action_size)
     actor_key, critic_key, encoder_key = jax.random.split(key, 3)
-    width = feature_size(cfg, obs_size) + context_size
+    width = feature_size(cfg, obs_spec) + context_size
     feats, action = jnp.zeros((1, width)), jnp.zeros((1, action_size))
     actor_params = actor.init(actor_key, feats)
     critic_params = critic.init(critic_key, feats, action)
-    encoder_params = init_encoder(encoder_key, obs_size, cfg)
+    encoder_params = init_encoder(encoder_key, obs_spec, cfg)
     log_alpha = jnp.log(jnp.float32(cfg.init_temperature))
     actor_opt, critic_opt, alpha_opt = _optimizers(cfg)
     return SACState(actor_params=actor_params, critic_params=critic_params,
@@ -129,10 +145,10 @@ def critic_loss_fn(critic_params, agent: SACState, cfg: SACConfig, obs: jax.Arra
                    encoder_params=None, context: jax.Array | None = None,
                    next_context: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Sum of both critics' MSE to the soft Bellman target; returns (loss, mean Q).
-    obs/next_obs [N, O], action [N, A], reward/terminated [N], context [N, C] or None.
+    obs/next_obs [N, ...], action [N, A], reward/terminated [N], context [N, C] or None.
     Differentiable in `critic_params` and `encoder_params` (default: the agent's); the target
     reads the target critic on the target encoder's φ(o'), a' ~ π(·|φ(o')) of the online one."""
-    chex.assert_rank([obs, action, reward, terminated, next_obs], [2, 2, 1, 1, 2])
+    chex.assert_rank([action, reward, terminated], [2, 1, 1])
     chex.assert_equal_shape_prefix([obs, action, reward, terminated, next_obs], 1)
     chex.assert_equal_shape([obs, next_obs])
     encoder_params = agent.encoder_params if encoder_params is None else encoder_params
@@ -254,9 +270,9 @@ def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
 
 
 def algorithm(config, env, train_members) -> Algorithm:
-    """The registry's builder: SAC on the flat observation of `env` (an algorithms.EnvSpec)."""
+    """The registry's builder: SAC on the observations of `env` (an algorithms.EnvSpec)."""
     cfg = config.sac
     return Algorithm(
-        init=lambda key: init(key, env.obs_shape[-1], env.action_size, cfg),
+        init=lambda key: init(key, env.obs_spec, env.action_size, cfg),
         act=lambda agent, obs, member, key, deterministic, acting=(): act(agent, cfg, obs, key, deterministic),
         update=lambda agent, batch, key, step: update(agent, cfg, batch, key, step))

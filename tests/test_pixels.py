@@ -1,0 +1,111 @@
+"""The pixel agents: convolutions against XLA's own (gradients, the transposed convolution as
+the adjoint of the strided one), the encoder and decoder shapes of the original, and every
+algorithm traced on frames."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+import hipjax
+from hipjax import conv, losses, networks
+from hipjax.agents import sac
+from hipjax.config import ALGOS, ConfigError
+from hipjax.program import Program
+
+
+@pytest.mark.parametrize("shape,stride", [((3, 17, 16, 9), 2), ((2, 12, 13, 32), 1), ((1, 8, 8, 3), 2)])
+def test_patches_gradient_matches_xla(shape, stride):
+    kx, kk, kg = jax.random.split(jax.random.PRNGKey(0), 3)
+    x = jax.random.normal(kx, shape)
+    kernel = jax.random.normal(kk, (3, 3, shape[-1], 5))
+    out = conv.conv2d(x, kernel, stride, "lax")
+    g = jax.random.normal(kg, out.shape)
+    grads = {impl: jax.vjp(lambda x, k: conv.conv2d(x, k, stride, impl), x, kernel)[1](g)
+             for impl in conv.GRADIENTS}
+    np.testing.assert_array_equal(conv.conv2d(x, kernel, stride, "patches"), out)   # same forward pass
+    for got, want in zip(grads["patches"], grads["lax"]):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * float(jnp.abs(want).max()))
+
+
+@pytest.mark.parametrize("side,stride", [(9, 2), (10, 2), (7, 1)])
+def test_upsampled_convolution_is_the_adjoint_of_the_strided_one(side, stride):
+    """conv(upsample_input(y), K) is the transposed convolution: the VJP of x -> conv(x, K', s)
+    with K' the kernel flipped and its channels swapped (what ConvTranspose2d computes)."""
+    kx, kk, ky = jax.random.split(jax.random.PRNGKey(1), 3)
+    x = jax.random.normal(kx, (2, side, side, 4))
+    kernel = jax.random.normal(kk, (3, 3, 6, 4))                        # y's 6 channels -> x's 4
+    strided = lambda x: conv.conv2d(x, jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2), stride, "lax")
+    y = jax.random.normal(ky, strided(x).shape)
+    rest = side - ((y.shape[1] - 1) * stride + 3)                       # output_padding
+    upsampled = conv.conv2d(conv.upsample_input(y, 3, stride, rest), kernel, 1, "lax")
+    np.testing.assert_allclose(upsampled, jax.vjp(strided, x)[1](y)[0], rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("size", [84, 64, 65])
+def test_encoder_and_decoder_are_the_originals(size):
+    encoder = networks.PixelEncoder(filters=32, layers=4, latent_dim=50)
+    obs = jnp.zeros((2, 5, size, size, 9), jnp.uint8)
+    params = encoder.init(jax.random.PRNGKey(0), obs)
+    assert encoder.apply(params, obs).shape == (2, 5, 50)
+    side = networks.conv_output_side(size, 4)
+    assert side == {84: 35, 64: 25, 65: 26}[size]                     # 84 -> 41 -> 39 -> 37 -> 35
+    count = sum(x.size for x in jax.tree.leaves(params))
+    assert count == (9 * 9 * 32 + 32) + 3 * (9 * 32 * 32 + 32) + (32 * side * side * 50 + 50) + 2 * 50
+    decoder = networks.PixelDecoder(filters=32, layers=4, image_size=size, channels=9)
+    z = jnp.zeros((3, 50))
+    assert decoder.apply(decoder.init(jax.random.PRNGKey(1), z), z).shape == (3, size, size, 9)
+
+
+def test_reconstruction_target_is_five_bit_dequantised():
+    frames = jnp.arange(256, dtype=jnp.uint8).reshape(1, 16, 16, 1)
+    target = losses.dequantised_frames(jax.random.PRNGKey(0), frames)
+    low = np.floor(np.arange(256) / 8) / 32 - 0.5
+    got = np.asarray(target).reshape(-1)
+    assert np.all(got >= low) and np.all(got < low + 1 / 32)
+
+
+@pytest.fixture(scope="module")
+def pixel_family():
+    return envs.make("cartpole_swingup_v0", obs="pixels", image_size=16)
+
+
+def _pixel_config(algo, **overrides):
+    return hipjax.replace(hipjax.Config(), algo=algo, seeds=2, steps=4, chunk_steps=4, eval_every=4,
+                          checkpoint_every=4, warmup_steps=2, batch_size=4, replay_capacity=16, eval_episodes=1,
+                          **{"env.name": "cartpole_swingup_v0", "env.obs": "pixels", "env.image_size": 16,
+                             "sac.conv_layers": 2, **overrides})
+
+
+def test_every_algorithm_traces_on_pixels(pixel_family):
+    for algo in ALGOS:
+        program = Program(_pixel_config(algo), pixel_family)
+        state = jax.eval_shape(program._init, jax.random.PRNGKey(0))
+        frames = state.seeds.replay.frames
+        assert state.seeds.replay.data.obs is None and frames.frames.dtype == jnp.uint8, algo
+        assert frames.frames.shape[-3:] == (16, 16, 3), algo                # single frames
+        after, summary = jax.eval_shape(program._train_chunk, state)
+        assert jax.tree.structure(after) == jax.tree.structure(state), algo
+        assert summary["finite"].shape == (2,), algo
+        assert jax.eval_shape(program._evaluate, state)["returns"].shape == (2, 8), algo
+        encoder = (state.seeds.agent.tasks if algo == "distral" else
+                   getattr(state.seeds.agent, "sac", state.seeds.agent)).encoder_params
+        assert "conv_0" in encoder["params"], algo                          # the conv encoder
+        if algo in ("hipbmdp", "hipbmdp_nobisim", "deepmdp"):
+            assert "deconv_1" in state.seeds.agent.decoder_params["params"], algo
+
+
+def test_pixel_configs_refused_by_name():
+    with pytest.raises(ConfigError, match="sac.encoder"):
+        _pixel_config("sac", **{"sac.encoder": "mlp"})
+    with pytest.raises(ConfigError, match="sac.encoder"):
+        _pixel_config("sac", **{"sac.encoder": "none"})
+    with pytest.raises(ConfigError, match="sac.conv_layers"):
+        _pixel_config("sac", **{"sac.conv_layers": 5})
+    with pytest.raises(ConfigError, match="pixels\\+state"):
+        _pixel_config("sac", **{"env.obs": "pixels+state"})
+    with pytest.raises(ConfigError, match="sac.encoder"):
+        hipjax.replace(hipjax.Config(), **{"sac.encoder": "conv"})
+    assert sac.encoder_kind(hipjax.SACConfig(), jnp.uint8) == "conv"
+    assert sac.encoder_kind(hipjax.SACConfig(), jnp.float32) == "mlp"
