@@ -175,6 +175,10 @@ def main(argv=None) -> int:
     bench_p.add_argument("--render", action="store_true",
                          help="the render rows instead: frames/s per family and size, and the frame's share of a "
                               "pixel loop step (writes render.json/.md)")
+    bench_p.add_argument("--conv", action="store_true",
+                         help="the convolution rows instead: the pixel encoder's forward pass and gradient under "
+                              "each kernel-gradient formulation, at the config's frames and update batch (writes "
+                              "conv.json/.md)")
     bench_p.add_argument("--render_families", default=None,
                          help="comma list of families for --render (default: --env's)")
     bench_p.add_argument("--render_sizes", default="64,84", help="comma list of image sizes for --render")
@@ -254,6 +258,13 @@ def _run(args, argv, parser) -> int:
         log = (lambda _msg: None) if args.quiet else print
         if args.render:
             return _bench_render(args, config, steps, log)
+        if args.conv:
+            from hipjax.bench import conv as conv_bench
+
+            record = conv_bench.conv_rows(config, repeats=args.repeats or 3, log=log,
+                                          out_dir=args.bench_out or bench.DEFAULT_OUT)
+            print(conv_bench.markdown(record))
+            return 0
         record = bench.run(config, steps=steps, quick=args.quick, peer=not args.no_peer, repeats=args.repeats,
                            out_dir=args.bench_out or bench.DEFAULT_OUT, command=command, log=log)
         if args.quiet:

@@ -71,6 +71,14 @@ def test_integers_may_be_written_in_scientific_notation(capsys):
     assert err.strip() == "error: --steps: must be a multiple of chunk_steps (3000), got 10000"
 
 
+def test_obs_flag_reaches_the_config_and_its_errors_name_the_flag(capsys):
+    code, _, err = _main(capsys, "train", "--obs", "pixels", "--sac.encoder", "mlp", "--out", "unused")
+    assert code == cli.EXIT_USAGE
+    assert err.strip().startswith("error: --sac.encoder: 'mlp' cannot read env.obs='pixels'"), err
+    code, _, err = _main(capsys, "train", "--obs", "pixels+state", "--out", "unused")
+    assert code == cli.EXIT_USAGE and err.strip().startswith("error: --obs: 'pixels+state'"), err
+
+
 def test_usage_errors_exit_2_in_one_line_and_create_nothing(capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     used = tmp_path / "used"

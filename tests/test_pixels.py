@@ -10,6 +10,7 @@ import pytest
 import envs
 import hipjax
 from hipjax import conv, losses, networks
+from hipjax import replay as replay_lib
 from hipjax.agents import sac
 from hipjax.config import ALGOS, ConfigError
 from hipjax.program import Program
@@ -72,10 +73,10 @@ def pixel_family():
 
 
 def _pixel_config(algo, **overrides):
-    return hipjax.replace(hipjax.Config(), algo=algo, seeds=2, steps=4, chunk_steps=4, eval_every=4,
-                          checkpoint_every=4, warmup_steps=2, batch_size=4, replay_capacity=16, eval_episodes=1,
-                          **{"env.name": "cartpole_swingup_v0", "env.obs": "pixels", "env.image_size": 16,
-                             "sac.conv_layers": 2, **overrides})
+    base = dict(seeds=2, steps=4, chunk_steps=4, eval_every=4, checkpoint_every=4, warmup_steps=2, batch_size=4,
+                replay_capacity=16, eval_episodes=1, **{"env.name": "cartpole_swingup_v0", "env.obs": "pixels",
+                                                        "env.image_size": 16, "sac.conv_layers": 2})
+    return hipjax.replace(hipjax.Config(), algo=algo, **{**base, **overrides})
 
 
 def test_every_algorithm_traces_on_pixels(pixel_family):
@@ -97,15 +98,75 @@ def test_every_algorithm_traces_on_pixels(pixel_family):
 
 
 def test_pixel_configs_refused_by_name():
-    with pytest.raises(ConfigError, match="sac.encoder"):
+    with pytest.raises(ConfigError, match=r"sac\.encoder"):
         _pixel_config("sac", **{"sac.encoder": "mlp"})
-    with pytest.raises(ConfigError, match="sac.encoder"):
+    with pytest.raises(ConfigError, match=r"sac\.encoder"):
         _pixel_config("sac", **{"sac.encoder": "none"})
-    with pytest.raises(ConfigError, match="sac.conv_layers"):
+    with pytest.raises(ConfigError, match=r"sac\.conv_layers"):
         _pixel_config("sac", **{"sac.conv_layers": 5})
-    with pytest.raises(ConfigError, match="pixels\\+state"):
+    with pytest.raises(ConfigError, match=r"pixels\+state"):
         _pixel_config("sac", **{"env.obs": "pixels+state"})
-    with pytest.raises(ConfigError, match="sac.encoder"):
+    with pytest.raises(ConfigError, match=r"sac\.encoder"):
         hipjax.replace(hipjax.Config(), **{"sac.encoder": "conv"})
     assert sac.encoder_kind(hipjax.SACConfig(), jnp.uint8) == "conv"
     assert sac.encoder_kind(hipjax.SACConfig(), jnp.float32) == "mlp"
+
+
+def test_a_compiled_pixel_chunk_stores_and_rebuilds_what_the_agent_saw():
+    """One compiled SAC chunk on 16-pixel frames, episodes of 7 steps (resets inside the chunk):
+    the replay rebuilds each member's last next_obs stack exactly, and the losses are finite."""
+    program = Program(_pixel_config("sac", steps=20, chunk_steps=20, eval_every=20, checkpoint_every=20,
+                                    warmup_steps=5, seeds=1, **{"env.episode_length": 7}),
+                      envs.make("cartpole_swingup_v0", obs="pixels", image_size=16, episode_length=7,
+                                action_repeat=2))
+    state = program.init(jax.random.PRNGKey(0))
+    state, summary = program.train_chunk(state)
+    assert bool(summary["finite"][0]) and float(summary["updates"][0]) == 15
+    assert np.isfinite(float(summary["critic_loss"][0]))
+    seed = jax.tree.map(lambda x: x[0], state.seeds)
+    replay, store = seed.replay, seed.replay.frames
+    newest = jax.lax.dynamic_index_in_dim(store.newest, replay.index - 1, 1)
+    depth = jax.lax.dynamic_index_in_dim(store.depth, replay.index - 1, 1)
+    rebuilt = replay_lib._stacks(store, newest + 1, jnp.minimum(depth + 1, store.stack - 1))[:, 0]
+    np.testing.assert_array_equal(rebuilt, seed.env.next_obs)
+    assert int(np.asarray(store.written).min()) == 20 + 20 // 7 + 1     # a frame per step, one per reset
+
+
+def test_reconstruction_loss_is_the_decoded_prediction_against_the_dequantised_next_stack():
+    from hipjax import algorithms
+    from hipjax.agents.hipbmdp import HiPBMDP
+    from hipjax.types import Transition
+
+    cfg = algorithms.resolved(_pixel_config("deepmdp"))
+    spec = jax.ShapeDtypeStruct((16, 16, 9), jnp.uint8)
+    model = HiPBMDP(cfg, spec, 1, (1, 2, 5, 6))
+    agent = model.init(jax.random.PRNGKey(0))
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    frames = lambda key: jax.random.randint(key, (2, 3, 16, 16, 9), 0, 256).astype(jnp.uint8)
+    batch = Transition(obs=frames(k[0]), action=jnp.zeros((2, 3, 1)), reward=jnp.ones((2, 3)), next_obs=frames(k[1]),
+                       terminated=jnp.zeros((2, 3)), truncated=jnp.zeros((2, 3)),
+                       member=jnp.broadcast_to(jnp.array([[1], [2]], jnp.int32), (2, 3)))
+    params = model.model_params(agent)
+    total, metrics = model.fit_losses(params, batch, k[2])
+    z = sac.encode(cfg.sac, params["encoder"], batch.obs)
+    predicted, _ = model.dynamics.apply(params["dynamics"], z, batch.action, jnp.zeros((2, 3, 0)))
+    want = jnp.mean((model.decoder.apply(params["decoder"], predicted)
+                     - losses.dequantised_frames(k[2], batch.next_obs)) ** 2)
+    np.testing.assert_allclose(metrics["reconstruction_loss"], want, rtol=1e-5)
+    np.testing.assert_allclose(total, metrics["model_loss"] + metrics["reward_loss"] + want, rtol=1e-5)
+
+
+def test_pixel_replay_memory_is_one_frame_per_step(pixel_family):
+    """The summary's bytes per member: a frame per transition (plus a reset frame per episode)
+    and the per-slot fields, not 2 x 3 frames per transition; too much for the memory is
+    refused with the capacity that fits."""
+    from hipjax import trainer
+
+    cfg = _pixel_config("sac", replay_capacity=1000, batch_size=4)
+    program = Program(cfg, pixel_family)
+    memory = trainer.memory_check(program, jax.random.PRNGKey(0))
+    frames = replay_lib.frame_capacity(1000, pixel_family.episode_length, 3) * 16 * 16 * 3
+    per_slot = 4 * (1 + 1 + 1 + 1 + 1 + 1 + pixel_family.action_size)   # newest, depth, reward, flags, member, action
+    assert memory["replay_bytes_per_member"] == frames + 1000 * per_slot + 4
+    with pytest.raises(ConfigError, match=r"lower --replay_capacity to at most \d+"):
+        trainer.memory_check(program, jax.random.PRNGKey(0), available=memory["state_bytes"])

@@ -37,7 +37,7 @@ def test_stacks_rebuilt_from_a_real_pixel_rollout():
     step = jax.jit(lambda s, a: fam.step_members(model, s, a, auto_reset=False))
     reset = jax.jit(lambda s: fam.reset_ended(model, s))
     key = jax.random.PRNGKey(1)
-    for i in range(23):
+    for _ in range(23):
         key, k = jax.random.split(key)
         action = jax.random.uniform(k, (3, fam.action_size), minval=-1, maxval=1)
         stepped = step(state, action)

@@ -97,14 +97,15 @@ class HiPBMDP:
 
     # -- parameters -------------------------------------------------------------------------
     def init(self, key: jax.Array) -> HiPBMDPState:
-        k_sac, k_psi, k_dyn, k_rew, k_dec = jax.random.split(key, 5)
+        k_sac, k_psi, k_dyn, k_rew = jax.random.split(key, 4)
         z, a = jnp.zeros((1, self.latent_dim)), jnp.zeros((1, self.action_size))
         theta = jnp.zeros((1, self.theta_dim))
         sac_state = sac.init(k_sac, self.obs_spec, self.action_size, self.sac_cfg, context_size=self.theta_dim)
         psi_params = self.psi.init(k_psi, jnp.zeros((1,), jnp.int32)) if self.task_encoder else {}
         dynamics_params = self.dynamics.init(k_dyn, z, a, theta)
         reward_params = self.reward.init(k_rew, jnp.concatenate([z, theta], -1))
-        decoder_params = self.decoder.init(k_dec, z) if self.decoder is not None else {}
+        # A key of its own, so the state agents' initialisation is what it was before pixels.
+        decoder_params = self.decoder.init(jax.random.fold_in(key, 1), z) if self.decoder is not None else {}
         model_params = self._model_params(sac_state.encoder_params, psi_params, dynamics_params, reward_params,
                                           decoder_params)
         return HiPBMDPState(sac=sac_state, psi_params=psi_params, dynamics_params=dynamics_params,
@@ -184,9 +185,14 @@ class HiPBMDP:
             total = total + self.h.decoder_weight * metrics["reconstruction_loss"]
         return total, metrics
 
+    def reconstruction_key(self, key):
+        """(key, the reconstruction target's key): split only with a decoder, so the state agents
+        draw the same numbers as before pixels."""
+        return tuple(jax.random.split(key)) if self.decoder is not None else (key, None)
+
     def model_losses(self, model_params, batch: Transition, key, sac_state=None) -> tuple[jax.Array, dict]:
         """The whole model objective: fit_losses + α_ψ·L_bisim."""
-        key, k_fit = jax.random.split(key)
+        key, k_fit = self.reconstruction_key(key)
         total, metrics = self.fit_losses(model_params, batch, k_fit)
         if self.task_encoder:
             bisim = self.bisim_loss(model_params, batch, key, sac_state)
@@ -231,7 +237,7 @@ class HiPBMDP:
         """One Adam step of {φ, ψ, T, R} on the model objective. ψ's gradient is split into the fit
         and the bisimulation parts to report the bisimulation term's share of it."""
         model_params = self.model_params(agent)
-        key, k_fit = jax.random.split(key)
+        key, k_fit = self.reconstruction_key(key)
         (_, metrics), grads = jax.value_and_grad(self.fit_losses, has_aux=True)(model_params, batch, k_fit)
         if self.task_encoder:
             bisim_of_psi = lambda psi: self.bisim_loss({**model_params, "psi": psi}, batch, key, agent.sac)

@@ -59,10 +59,14 @@ def random_batch(key, shape, obs_spec: jax.ShapeDtypeStruct, action_size: int, m
     t, b = shape
     obs_shape = (t, b, *obs_spec.shape)
     member = jnp.broadcast_to(jnp.asarray(members[:t], jnp.int32)[:, None], (t, b))
-    return Transition(obs=jax.random.normal(k_obs, obs_shape).astype(obs_spec.dtype),
+    if jnp.dtype(obs_spec.dtype) == jnp.uint8:     # frames
+        draw = lambda k: jax.random.randint(k, obs_shape, 0, 256).astype(jnp.uint8)
+    else:
+        draw = lambda k: jax.random.normal(k, obs_shape).astype(obs_spec.dtype)
+    return Transition(obs=draw(k_obs),
                       action=jax.random.uniform(k_act, (t, b, action_size), minval=-1.0, maxval=1.0),
                       reward=jax.random.normal(k_rew, (t, b)),
-                      next_obs=jax.random.normal(k_next, obs_shape).astype(obs_spec.dtype),
+                      next_obs=draw(k_next),
                       terminated=jnp.zeros((t, b)), truncated=jnp.zeros((t, b)), member=member)
 
 
