@@ -15,6 +15,7 @@ from hipjax.agents import distral
 from hipjax.config import BaselineConfig, Config, SACConfig
 
 OBS, ACT, T, B = 5, 2, 4, 8
+OBS_SPEC = jax.ShapeDtypeStruct((OBS,), jnp.float32)   # one state observation
 TRAIN = (0, 2, 5, 7)   # member ids != rows, so routing by id is exercised
 ENV = algorithms.EnvSpec((OBS,), jnp.float32, ACT, 500)
 
@@ -298,7 +299,7 @@ def test_distral_has_t_independent_copies(agents, batch):
 
 def test_distral_acting_routes_members(agents):
     algo, agent, _ = agents["distral"]
-    parts = distral.Distral(_config("distral"), OBS, ACT, TRAIN)
+    parts = distral.Distral(_config("distral"), OBS_SPEC, ACT, TRAIN)
     task_policy, central_policy = jax.jit(parts.task_policy), jax.jit(parts.central_policy)
     action, _ = _act_both(algo)(agent, jax.random.PRNGKey(0))
     for member in range(8):
@@ -331,7 +332,7 @@ def test_distral_loss_options(agents, batch):
     _, agent, _ = agents["distral"]
     cfg = dataclasses.replace(_config("distral"), baselines=BaselineConfig(
         distral_kl="task_to_central", distral_regularise_actor=True))
-    plain, reg = distral.Distral(_config("distral"), OBS, ACT, TRAIN), distral.Distral(cfg, OBS, ACT, TRAIN)
+    plain, reg = distral.Distral(_config("distral"), OBS_SPEC, ACT, TRAIN), distral.Distral(cfg, OBS_SPEC, ACT, TRAIN)
     row = jax.tree.map(lambda x: x[0], agent.tasks)
     obs, key = batch.obs[0], jax.random.PRNGKey(3)
     m0, s0 = plain.central_policy(agent.central_params, obs)

@@ -28,7 +28,7 @@ def test_help_gives_every_field_its_description_type_and_choices(capsys):
     assert code == 0
     flat = " ".join(text.split())                         # argparse wraps lines
     for name, _, field, _ in config_lib.fields():
-        flag = "--env" if name == "env.name" else f"--{name}"
+        flag = "--" + cli._SHORTCUTS.get(name, name)
         assert f"{flag} " in flat, name
         description = " ".join(field.metadata["help"].split()[:4])
         assert description and description in flat, name

@@ -39,7 +39,7 @@ def setup():
     config = hipjax.replace(hipjax.Config(), algo="hipbmdp", **{
         "sac.hidden": (16, 16), "sac.encoder_hidden": (16,), "hipbmdp.model_hidden": 16,
         "sac.latent_dim": 8, "hipbmdp.theta_dim": 4, "hipbmdp.psi_hidden": 8})
-    parts = HiPBMDP(config, O, A, TRAIN)
+    parts = HiPBMDP(config, jax.ShapeDtypeStruct((O,), jnp.float32), A, TRAIN)
     agent = parts.init(jax.random.PRNGKey(0))
     return parts, agent, _trajectory(jax.random.PRNGKey(1), K), _trajectory(jax.random.PRNGKey(2), L)
 
@@ -180,7 +180,7 @@ def test_program_evaluation_of_hipbmdp_end_to_end():
                                "hipbmdp.model_hidden": 16, "hipbmdp.fewshot_steps": 3})
     program = hipjax.trainer.build(config)
     fam, h = program.family, config.hipbmdp
-    parts = HiPBMDP(config, fam.obs_spec.shape[0], fam.action_size, program.train_members)   # the program's modules
+    parts = HiPBMDP(config, fam.obs_spec, fam.action_size, program.train_members)   # the program's modules
     state = program.init(jax.random.PRNGKey(0))
     agent = jax.tree.map(lambda x: x[0], state.seeds.agent)
 

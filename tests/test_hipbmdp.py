@@ -16,6 +16,7 @@ from hipjax.agents import hipbmdp
 from hipjax.types import Transition
 
 OBS, ACT, B = 6, 2, 16
+OBS_SPEC = jax.ShapeDtypeStruct((OBS,), jnp.float32)   # one state observation
 TRAIN = (1, 2, 5, 6)
 HELD_OUT = (0, 3, 4, 7)
 T = len(TRAIN)
@@ -33,12 +34,12 @@ def _jit(fun):
 
 def _parts(algo="hipbmdp", **overrides):
     config = hipjax.replace(hipjax.Config(), algo=algo, **{**SMALL, **overrides})
-    return hipbmdp.HiPBMDP(config, obs_size=OBS, action_size=ACT, train_members=TRAIN)
+    return hipbmdp.HiPBMDP(config, obs_spec=OBS_SPEC, action_size=ACT, train_members=TRAIN)
 
 
 def _model_params(agent):
     return hipbmdp.HiPBMDP._model_params(agent.sac.encoder_params, agent.psi_params, agent.dynamics_params,
-                                       agent.reward_params)
+                                       agent.reward_params, agent.decoder_params)
 
 
 def _leaves_with_paths(tree):
@@ -230,7 +231,7 @@ def test_bisim_gradient_reaches_only_psi(parts, agent, nll_model, batch):
             np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-7, err_msg=f"{name} {jax.tree_util.keystr(path)}")
     for name, grads in all_grads.items():
         assert parts[name].alpha_psi == ALPHA
-        assert set(grads) == {"encoder", "psi", "dynamics", "reward"}
+        assert set(grads) == {"encoder", "psi", "dynamics", "reward", "decoder"}   # decoder: {} on state
         for group in ("encoder", "dynamics", "reward"):
             for path, leaf in _leaves_with_paths(grads[group]):
                 assert np.all(np.asarray(leaf) == 0), (name, group, jax.tree_util.keystr(path))

@@ -13,6 +13,7 @@ from hipjax.config import SACConfig
 from hipjax.networks import MLP, TanhGaussianActor, TwinCritic
 
 OBS, ACT, T, B = 4, 2, 2, 8
+OBS_SPEC = jax.ShapeDtypeStruct((OBS,), jnp.float32)   # one state observation
 # Distinct periods so a swapped schedule fails: step 2 trains the actor only, step 3 moves the target only.
 # The by-hand SAC tests read raw observations; the encoder is tested on its own below.
 CFG = SACConfig(hidden=(32, 32), actor_update_period=2, target_update_period=3, encoder="none")
@@ -24,7 +25,7 @@ def _tree_equal(a, b):
 
 @pytest.fixture(scope="module")
 def init():
-    return jax.jit(lambda key: sac.init(key, OBS, ACT, CFG))
+    return jax.jit(lambda key: sac.init(key, OBS_SPEC, ACT, CFG))
 
 
 @pytest.fixture(scope="module")
@@ -247,7 +248,7 @@ ENC = SACConfig(hidden=(32, 32), actor_update_period=2, target_update_period=3, 
 
 
 def test_encoder_trained_by_the_critic_only_and_its_target_by_polyak(batch):
-    agent = sac.init(jax.random.PRNGKey(0), OBS, ACT, ENC)
+    agent = sac.init(jax.random.PRNGKey(0), OBS_SPEC, ACT, ENC)
     assert agent.encoder_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape == (OBS, 16)
     assert agent.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == ENC.latent_dim
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
