@@ -6,10 +6,11 @@ pytrees:
     init(key) -> agent
     act(agent, obs[M, ...], member[M], key, deterministic, acting) -> action[M, A]
     update(agent, batch, key, step) -> (agent, metrics: dict of scalars)
-    sample(replay, key, batch_size) -> batch          what `update` reads (default: per-member
+    sample(replay, key, batch_size, acting) -> batch  what `update` reads (default: per-member
                                                       [T, B] transitions, `replay.sample`)
-    init_acting(agent, member[M]) -> acting           state carried per acting env in the train
-    observe(agent, acting, transition) -> acting      state (default: none), e.g. a context or z
+    init_acting(agent, member[M], key) -> acting      state carried per acting env in the train
+    observe(agent, acting, transition) -> acting      state (default: none), e.g. PEARL's z and
+                                                      its encoder buffer
     adapt(agent, rollouts, key) -> (policy, outputs)  what held-out members do before they are
                                                       evaluated (None: nothing), e.g. few-shot θ
 
@@ -35,7 +36,11 @@ from typing import Any, NamedTuple
 from hipjax import replay as replay_lib
 
 
-def no_acting_state(agent, member):
+def sample_replay(replay, key, batch_size, acting=()):
+    return replay_lib.sample(replay, key, batch_size)
+
+
+def no_acting_state(agent, member, key=None):
     return ()
 
 
@@ -47,10 +52,13 @@ class Algorithm(NamedTuple):
     init: Callable[..., Any]
     act: Callable[..., Any]
     update: Callable[..., Any]
-    sample: Callable[..., Any] = replay_lib.sample
+    sample: Callable[..., Any] = sample_replay
     init_acting: Callable[..., Any] = no_acting_state
     observe: Callable[..., Any] = keep_acting_state
     adapt: Callable[..., Any] | None = None
+    # (key, rl_batch [T, B]) -> what `update` reads, for a batch not drawn from a replay (the
+    # bench's update ceiling); None: the RL batch itself.
+    random_batch: Callable[..., Any] | None = None
 
 
 class EnvSpec(NamedTuple):
@@ -80,7 +88,22 @@ class Entry:
     options: dict = dataclasses.field(default_factory=dict)  # keyword arguments of the builder
     joint_only: bool = False      # combines per-task gradients of one task-stratified batch
     latent_model: bool = False    # learns T(z, a) on the encoder φ's latents
+    state_only: bool = False      # reads state observations only
     sections: tuple[str, ...] = ()  # the config sections it reads beyond env, sac and the run's
+    # Its own published defaults, set by the presets (`Config.preset`, so the CLI's defaults) and
+    # still overridable, unlike `config`'s fixed values.
+    defaults: dict = dataclasses.field(default_factory=dict)
+    paper_defaults: dict = dataclasses.field(default_factory=dict)   # the paper preset's, on top
+
+
+# PEARL's SAC (katerakelly/oyster: configs/default.py, launch_experiment.py): three hidden layers
+# of net_size 300, policy_lr = qf_lr = 3e-4, soft_target_tau 0.005, batch_size 256, every network
+# stepped on every update; its fixed entropy weight 1 at reward_scale 5 is an α of 0.2, here the
+# learned temperature's start.
+PEARL_DEFAULTS = {"sac.hidden": (300, 300, 300), "sac.actor_lr": 3e-4, "sac.critic_lr": 3e-4,
+                  "sac.critic_tau": 0.005, "sac.actor_update_period": 1, "sac.target_update_period": 1,
+                  "sac.init_temperature": 0.2, "batch_size": 256}
+PEARL_PAPER = {"replay_capacity": 1_000_000}   # oyster's replay_buffer_size, per task
 
 
 REGISTRY = {
@@ -95,6 +118,12 @@ REGISTRY = {
     "gradnorm": Entry("hipjax.agents.baselines", options={"combiner": "gradnorm"}, joint_only=True,
                       sections=("baselines",)),
     "distral": Entry("hipjax.agents.distral", sections=("baselines",)),
+    "pearl": Entry("hipjax.agents.pearl", {"pearl.alpha_phi": 0.0, "sac.encoder": "none"}, joint_only=True,
+                   state_only=True, sections=("pearl",), defaults=PEARL_DEFAULTS,
+                   paper_defaults=PEARL_PAPER),
+    "pearl_hipbmdp": Entry("hipjax.agents.pearl", {"sac.encoder": "none"}, joint_only=True, state_only=True,
+                           sections=("pearl",), defaults=PEARL_DEFAULTS,
+                   paper_defaults=PEARL_PAPER),
 }
 ALGOS = tuple(REGISTRY)
 

@@ -157,7 +157,8 @@ def main(argv=None) -> int:
                                         "model error against θ adaptation, with legends naming what the runs vary.")
     plot_p.add_argument("run_dirs", nargs="+", metavar="RUN")
     plot_p.add_argument("--out", default=None,
-                        help="the curves' PNG; beside it <stem>_members.png and <stem>_model_error.png "
+                        help="the curves' PNG; beside it <stem>_members.png, <stem>_model_error.png and "
+                             "<stem>_adaptation.png "
                              "(default: plots/<run names>.png)")
     plot_p.add_argument("--overwrite", action="store_true", help="allow replacing files inside an input run")
     bench_p = sub.add_parser("bench", epilog=EXIT_CODES,

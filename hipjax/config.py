@@ -197,6 +197,55 @@ class BaselineConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PEARLConfig:
+    """PEARL (Rakelly et al., 2019) and PEARL + HiP-BMDP (the paper's Algorithm 3): the inference
+    network q_φ(z | c), a product of per-transition Gaussians, and the meta-RL evaluation. Values
+    are katerakelly/oyster's (configs/default.py, launch_experiment.py) unless said otherwise; its
+    SAC values (widths 300x3, learning rates 3e-4, τ 0.005, batch 256) are `sac`'s and come with
+    the presets (`Config.preset("cpu", algo="pearl")`, the CLI's default)."""
+
+    latent_size: int = knob(5, "size of z (oyster's latent_size)")
+    context_size: int = knob(64, "transitions per context c, drawn from the member's encoder buffer (oyster's "
+                                 "embedding_batch_size)")
+    context_hidden: tuple[int, ...] = knob((200, 200, 200), "hidden widths of q_φ (oyster's MlpEncoder)")
+    context_lr: float = knob(3e-4, "Adam learning rate of q_φ (oyster's context_lr)")
+    kl_weight: float = knob(0.1, "weight β of KL(q(z | c) ‖ N(0, I)), summed over members (oyster's kl_lambda)")
+    next_obs_in_context: bool = knob(True, "a context transition is (s, a, r, s'), not (s, a, r): the members "
+                                           "share their reward function, so only s' tells them apart (oyster's "
+                                           "use_next_obs_in_context, whose default is false)")
+    prior_episodes: int = knob(1, "per member, episodes acted with z ~ N(0, I); their transitions fill the encoder "
+                                  "buffer (oyster: num_steps_prior)")
+    posterior_episodes: int = knob(1, "then episodes acted with z ~ q(z | c), c from the encoder buffer; RL data "
+                                      "only (oyster: num_extra_rl_steps_posterior, as many steps as the prior's)")
+    alpha_phi: float | None = knob(None, "weight α_φ of the HiP-BMDP loss on q_φ (pearl_hipbmdp); none: the "
+                                         "paper's 0.01, 0.001 for walker stand")
+    model_hidden: int = knob(200, "hidden width of the dynamics T(s, a, z) of the HiP-BMDP loss")
+    model_lr: float = knob(3e-4, "Adam learning rate of T")
+    model_loss: str = knob("mse", "T's fit: per-dim MSE with σ = 1 (as hipbmdp's default) or Gaussian NLL with "
+                                  "σ learned", choices=("mse", "nll"))
+    adapt_steps: int = knob(100, "few-shot evaluation: transitions collected online per member, the posterior "
+                                 "updated after each (the paper's 100 adaptation steps)")
+    adapt_points: int = knob(5, "adaptation steps at which the adapted return is measured, evenly from 0 to "
+                                "adapt_steps (the last is the few-shot return)")
+    threshold: float | None = knob(None, "a return drawn in the few-shot plots; the summary gives the first "
+                                         "evaluation whose held-out few-shot mean passes it")
+
+    def __post_init__(self):
+        object.__setattr__(self, "context_hidden", tuple(self.context_hidden))
+        _validate(self, "pearl.", [
+            _widths(self, "context_hidden"),
+            *_positive_ints(self, "latent_size", "context_size", "model_hidden", "adapt_steps", "prior_episodes"),
+            ("posterior_episodes", _is_int(self.posterior_episodes, 0),
+             f"must be an integer >= 0, got {self.posterior_episodes!r}"),
+            ("adapt_points", _is_int(self.adapt_points, 2) and self.adapt_points <= self.adapt_steps + 1,
+             f"must be an integer in [2, adapt_steps + 1 = {self.adapt_steps + 1}], got {self.adapt_points!r}"),
+            *_positive(self, "context_lr", "model_lr"),
+            _in_range(self, "kl_weight", 0.0, float("inf"), hi_open=True),
+            *([] if self.alpha_phi is None else [_in_range(self, "alpha_phi", 0.0, float("inf"), hi_open=True)]),
+        ])
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """One run: `steps` loop steps, each stepping every training member once."""
 
@@ -221,6 +270,7 @@ class Config:
     sac: SACConfig = knob(None, "SAC and the encoder φ", factory=SACConfig)
     hipbmdp: HiPBMDPConfig = knob(None, "HiP-BMDP's model parts", factory=HiPBMDPConfig)
     baselines: BaselineConfig = knob(None, "the multi-task baselines", factory=BaselineConfig)
+    pearl: PEARLConfig = knob(None, "PEARL's inference network and meta-RL evaluation", factory=PEARLConfig)
 
     def __post_init__(self):
         if isinstance(self.env, str):
@@ -248,6 +298,8 @@ class Config:
              f"{self.algo} combines per-task gradients of one task-stratified batch and needs update='joint'"),
             ("baselines.distral_data", self.baselines.distral_data != "shared" or self.update == "joint",
              "'shared' draws each task learner's batch from all members' rows and needs update='joint'"),
+            ("env.obs", not REGISTRY[self.algo].state_only or self.env.obs == "state",
+             f"{self.algo} is the paper's meta-RL setting, on state observations: set env.obs='state'"),
             ("sac.encoder", not REGISTRY[self.algo].latent_model or self.sac.encoder != "none",
              f"{self.algo}'s latent model needs an encoder: set sac.encoder='auto'"),
             ("sac.encoder", self.sac.encoder in ("auto", "conv" if self.env.obs == "pixels" else "mlp")
@@ -307,7 +359,8 @@ def _from_dict(cls, data: dict):
     return cls(**kwargs)
 
 
-_SUBCONFIGS = {"env": EnvConfig, "sac": SACConfig, "hipbmdp": HiPBMDPConfig, "baselines": BaselineConfig}
+_SUBCONFIGS = {"env": EnvConfig, "sac": SACConfig, "hipbmdp": HiPBMDPConfig, "baselines": BaselineConfig,
+               "pearl": PEARLConfig}
 
 
 def _dataclass_type(field) -> Any:

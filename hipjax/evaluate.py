@@ -32,18 +32,28 @@ HORIZONS = (5, 100)
 def collect(family, model, act, key, steps: int) -> Transition:
     """`steps` transitions of every member (one env each) under `act(obs, member, key)`, leaves
     [steps, M, ...]; episodes that end restart, and `next_obs` is always the true next observation."""
+    return collect_online(family, model, lambda carry, obs, member, k: act(obs, member, k),
+                          lambda carry, tr: carry, (), key, steps)[1]
+
+
+def collect_online(family, model, act, observe, carry, key, steps: int):
+    """`collect` for a policy that adapts while it acts: act(carry, obs, member, key) -> action,
+    then carry = observe(carry, transition) after each step. Returns (carry, transitions [steps, M, ...])."""
     members = jnp.arange(len(family.members))
     k_reset, k_roll = jax.random.split(key)
     state = family.reset_members(model, k_reset, members)
 
-    def body(state, k):
-        action = act(state.obs, state.member, k)
+    def body(loop, k):
+        state, carry = loop
+        action = act(carry, state.obs, state.member, k)
         nxt = family.step_members(model, state, action)
-        return nxt, Transition(obs=state.obs, action=action, reward=nxt.reward, next_obs=nxt.next_obs,
-                               terminated=nxt.terminated.astype(jnp.float32),
-                               truncated=nxt.truncated.astype(jnp.float32), member=state.member)
+        tr = Transition(obs=state.obs, action=action, reward=nxt.reward, next_obs=nxt.next_obs,
+                        terminated=nxt.terminated.astype(jnp.float32), truncated=nxt.truncated.astype(jnp.float32),
+                        member=state.member)
+        return (nxt, observe(carry, tr)), tr
 
-    return jax.lax.scan(body, state, jax.random.split(k_roll, steps))[1]
+    (_, carry), data = jax.lax.scan(body, (state, carry), jax.random.split(k_roll, steps))
+    return carry, data
 
 
 def window_starts(done: jax.Array, k: int) -> jax.Array:
@@ -185,7 +195,7 @@ def evaluate_seed(algo, rollouts: Rollouts, agent, key) -> dict:
     members) and, for an algorithm with an `adapt` hook, of the adapted policy ("fewshot_returns")
     with the hook's records."""
     k_zero, k_adapt, k_adapted = jax.random.split(key, 3)
-    acting = algo.init_acting(agent, jnp.asarray(rollouts.members))
+    acting = algo.init_acting(agent, jnp.asarray(rollouts.members), jax.random.fold_in(k_zero, 1))
     act = lambda obs, member, k: algo.act(agent, obs, member, k, True, acting)
     out = {"returns": rollouts.returns(act, k_zero)}
     if algo.adapt is None:

@@ -1,5 +1,6 @@
 """Figures of one or more run directories: learning curves per split (zero-shot solid, few-shot
-dashed), the last evaluation per member, and the latent model error against θ adaptation.
+dashed, the few-shot threshold green), the last evaluation per member, the latent model error
+against θ adaptation, and the return against online adaptation steps (PEARL).
 Mean ± standard error over seeds (members averaged per seed); no band with one seed."""
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ MEMBERS = "ABCDEFGH"
 # Legend names of the fields a comparison varies most often.
 _SHORT = {"hipbmdp.alpha_psi": "α_ψ", "baselines.distral_alpha": "α_distral"}
 # Sections only some algorithms read (the registry says which); left out of the others' legends.
-_ALGORITHM_SECTIONS = ("hipbmdp", "baselines")
+_ALGORITHM_SECTIONS = ("hipbmdp", "baselines", "pearl")
 
 
 def _pyplot():
@@ -101,13 +102,52 @@ def learning_curves(run_dirs: list[str], labels: list[str], out: str) -> str:
                 _band(ax, np.array([e["step"] for e in few]), mean, se, color=color, linestyle="--",
                       label=f"{label} few-shot")
                 fewshot = True
+    threshold = _threshold(run_dirs)
     for ax, split in zip(axes, SPLITS):
+        if threshold is not None and fewshot and split != "train":
+            ax.axhline(threshold, color="green", linewidth=1.2, label=f"threshold {threshold:g}")
         ids = members.get(split)     # the splits follow the members trained; the title says which
         ax.set_title(f"{split} ({','.join(MEMBERS[i] for i in ids)})" if ids else f"{split} (none)")
         ax.set_xlabel("loop steps")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("evaluation return")
     axes[-1 if fewshot else 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def _threshold(run_dirs: list[str]) -> float | None:
+    """The first run's `pearl.threshold` (the few-shot plots' green line), if it has one."""
+    configs = [c for c in map(_config, run_dirs) if c is not None]
+    return configs[0].pearl.threshold if configs else None
+
+
+def adaptation_curves(run_dirs: list[str], labels: list[str], out: str) -> str | None:
+    """The last evaluation's return against online adaptation steps (PEARL's few-shot), per
+    held-out split, with the threshold line. None when no run adapts online."""
+    runs = [(label, e[-1]) for d, label in zip(run_dirs, labels)
+            if (e := runlog.read(d, "eval")) and e[-1].get("adaptation")]
+    if not runs:
+        return None
+    plt = _pyplot()
+    splits = ("interpolation", "extrapolation")
+    fig, axes = plt.subplots(1, len(splits), figsize=(4.4 * len(splits), 3.4), sharey=True)
+    threshold = _threshold(run_dirs)
+    for label, ev in runs:
+        for ax, split in zip(axes, splits):
+            if split in ev["adaptation"]["split"]:
+                mean, se = _mean_se(np.array(ev["adaptation"]["split"][split], dtype=float), 0)   # [S, P]
+                _band(ax, np.array(ev["adaptation"]["steps"]), mean, se, label=f"{label} (step {ev['step']})")
+    for ax, split in zip(axes, splits):
+        if threshold is not None:
+            ax.axhline(threshold, color="green", linewidth=1.2, label=f"threshold {threshold:g}")
+        ax.set_title(split)
+        ax.set_xlabel("adaptation steps (online transitions)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("return with the posterior mean z")
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
@@ -179,19 +219,21 @@ def model_error_curves(run_dirs: list[str], labels: list[str], out: str) -> str 
     return out
 
 
-def _figures(run_dirs: list[str], curves: str, members: str, model_error: str) -> list[str]:
+def _figures(run_dirs: list[str], curves: str, members: str, model_error: str, adaptation: str) -> list[str]:
     labels = run_labels(run_dirs)
     paths = [learning_curves(run_dirs, labels, curves), member_returns(run_dirs, labels, members)]
-    error = model_error_curves(run_dirs, labels, model_error)
-    return paths + ([error] if error else [])
+    extra = [model_error_curves(run_dirs, labels, model_error), adaptation_curves(run_dirs, labels, adaptation)]
+    return paths + [p for p in extra if p]
 
 
 def run_figures(run_dir: str) -> list[str]:
     """A run's own figures, in its directory: curves.png, members.png and, with a latent model,
-    model_error.png (written by the trainer; nothing when nothing was evaluated)."""
+    model_error.png, with online adaptation adaptation.png (written by the trainer; nothing when
+    nothing was evaluated)."""
     if not runlog.read(run_dir, "eval"):
         return []
-    return _figures([run_dir], *(os.path.join(run_dir, f) for f in ("curves.png", "members.png", "model_error.png")))
+    return _figures([run_dir], *(os.path.join(run_dir, f) for f in
+                                 ("curves.png", "members.png", "model_error.png", "adaptation.png")))
 
 
 def default_out(run_dirs: list[str]) -> str:
@@ -201,8 +243,8 @@ def default_out(run_dirs: list[str]) -> str:
 
 def plot_runs(run_dirs: list[str], out: str | None = None, *, overwrite: bool = False) -> list[str]:
     """`hipjax plot`: the figures comparing `run_dirs`, at `out` (default plots/<names>.png, and
-    beside it <stem>_members.png, <stem>_model_error.png). A file inside an input run directory is
-    never overwritten unless `overwrite`."""
+    beside it <stem>_members.png, <stem>_model_error.png, <stem>_adaptation.png). A file inside an
+    input run directory is never overwritten unless `overwrite`."""
     for run_dir in run_dirs:
         if not os.path.isdir(run_dir):
             raise ConfigError(f"plot: {run_dir} is not a directory; give run directories (e.g. runs/<name>)")
@@ -210,7 +252,7 @@ def plot_runs(run_dirs: list[str], out: str | None = None, *, overwrite: bool = 
             raise ConfigError(f"plot: {run_dir} holds no evaluation yet (eval.jsonl is missing or empty)")
     out = out or default_out(run_dirs)
     stem = out[:-4] if out.endswith(".png") else out
-    targets = [stem + ".png", stem + "_members.png", stem + "_model_error.png"]
+    targets = [stem + ".png", stem + "_members.png", stem + "_model_error.png", stem + "_adaptation.png"]
     inputs = [os.path.realpath(d) + os.sep for d in run_dirs]
     clobbered = [t for t in targets if os.path.exists(t)
                  and any(os.path.realpath(t).startswith(d) for d in inputs)]

@@ -8,10 +8,14 @@ over the training members, Algorithm 1's per-member updates of 128. The learning
 PCGrad and GradNorm combine per-member gradients of one stratified batch, so they run
 update="joint" with as many gradient steps per loop step as the per-member methods take
 (one per training member) on as many samples each (128 = members × batch_size).
+
+Both presets then apply the algorithm's own published defaults (`algorithms.Entry.defaults`):
+PEARL's SAC for pearl and pearl_hipbmdp, one update of 256 per member per loop step.
 """
 
 from __future__ import annotations
 
+from hipjax.algorithms import REGISTRY
 from hipjax.config import JOINT_ONLY_ALGOS, Config, ConfigError, EnvConfig, SACConfig, replace
 
 # The original's one shared replay buffer and its batch (shared/REFERENCE.md).
@@ -22,8 +26,10 @@ PRESETS = ("cpu", "paper")
 
 def preset(name: str, **overrides) -> Config:
     """The preset `name` with `overrides` (dotted names) applied."""
+    algo = overrides.get("algo", "sac")
+    own = REGISTRY[algo].defaults if algo in REGISTRY else {}
     if name == "cpu":
-        return replace(Config(), **overrides)
+        return replace(Config(), **{**own, **overrides})
     if name == "paper":
         import envs
 
@@ -33,15 +39,17 @@ def preset(name: str, **overrides) -> Config:
         members = overrides.get("env.train_members", env.train_members if isinstance(env, EnvConfig) else None)
         num_train = len(members) if members is not None else len(envs.families.get(env_name).split["train"])
         batch = PAPER_BATCH
-        algo = overrides.get("algo", "sac")
         schedule = dict(update="per_task", batch_size=batch, updates_per_step=1)
         if algo in JOINT_ONLY_ALGOS:
             schedule = dict(update="joint", batch_size=max(1, batch // num_train), updates_per_step=num_train)
+            if "batch_size" in own:    # an algorithm of its own batch: one update per loop step
+                schedule = dict(update="joint", updates_per_step=1)
         # An EnvConfig given whole is taken as it is; otherwise dm_control's physics.
         env = env if isinstance(env, EnvConfig) else EnvConfig(name=env_name, fidelity="dmc", image_size=84)
         base = Config(env=env, steps=1_000_000, seeds=10,
                       replay_capacity=PAPER_REPLAY // num_train, warmup_steps=1_500, eval_every=10_000,
                       eval_episodes=10, checkpoint_every=10_000, **schedule,
                       sac=SACConfig(hidden=(1024, 1024), encoder_hidden=(1024,)))
-        return replace(base, **{k: v for k, v in overrides.items() if k not in ("env", "env.name")})
+        own = {**own, **REGISTRY[algo].paper_defaults} if algo in REGISTRY else own
+        return replace(base, **{**own, **{k: v for k, v in overrides.items() if k not in ("env", "env.name")}})
     raise ConfigError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")

@@ -94,7 +94,7 @@ class Program:
             key=key,
             episode_return=jnp.zeros((t,), jnp.float32),
             last_return=jnp.full((t,), jnp.nan, jnp.float32),
-            acting=self.algo.init_acting(agent, env.member),
+            acting=self.algo.init_acting(agent, env.member, jax.random.fold_in(k_agent, 1)),
         )
 
     def _init(self, key: jax.Array) -> TrainState:
@@ -102,12 +102,12 @@ class Program:
         return TrainState(step=jnp.zeros((), jnp.int32), seeds=jax.vmap(self._init_seed)(keys))
 
     # -- one loop step of one seed ------------------------------------------------------------
-    def _updates(self, agent, replay, key, step):
+    def _updates(self, agent, replay, acting, key, step):
         cfg = self.config
 
         def one_update(agent, key):
             k_sample, k_update = jax.random.split(key)
-            batch = self.algo.sample(replay, k_sample, cfg.batch_size)
+            batch = self.algo.sample(replay, k_sample, cfg.batch_size, acting)
             if cfg.update == "joint":
                 return self.algo.update(agent, batch, k_update, step)
             # Algorithm 1: one update per training member, each on that member's data, all at
@@ -136,7 +136,7 @@ class Program:
         replay = replay_lib.add(s.replay, transition, episode_step=s.env.t)
 
         updating = step >= cfg.warmup_steps
-        updates = lambda agent, key: self._updates(agent, replay, key, step)
+        updates = lambda agent, key: self._updates(agent, replay, s.acting, key, step)
         regular = lambda agent, key: cond_or_zero_metrics(updating, updates, agent, key)
         if cfg.warmup_burst and cfg.warmup_steps > 0:
             # The original's: when warm-up ends, warmup_steps updates at once (all at this loop step).

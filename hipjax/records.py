@@ -41,13 +41,19 @@ def evaluation_record(step: int, out: dict, split: dict) -> dict:
     returns = np.asarray(out["returns"])
     ev = {"step": step, "returns": returns.tolist(), "member_mean": returns.mean(0).tolist(),
           "members_by_split": {k: list(v) for k, v in split.items()}, "split": split_returns(returns, split)}
-    for key in ("theta", "theta_fewshot"):
+    for key in ("theta", "theta_fewshot", "z_fewshot", "z_fewshot_variance"):
         if key in out:
             ev[key] = np.asarray(out[key]).tolist()          # [S, 8, θ]: zero-shot θ table, fitted θ
     if "fewshot_returns" in out:
         few = np.asarray(out["fewshot_returns"])
         ev["fewshot"] = {"returns": few.tolist(), "member_mean": few.mean(0).tolist(),
                          "split": split_returns(few, split)}
+        if "adaptation_returns" in out:
+            # The return after each adaptation step measured; the last point is the few-shot return.
+            curve = np.concatenate([np.asarray(out["adaptation_returns"]), few[:, None]], 1)   # [S, P, 8]
+            ev["adaptation"] = {"steps": np.asarray(out["adaptation_steps"])[0].tolist(), "returns": curve.tolist(),
+                                "split": {name: curve[:, :, list(members)].mean(2).tolist()
+                                          for name, members in split.items()}}
         ev["model_error"] = {}
         for key, curve in out.items():
             if key.startswith("model_error_"):
@@ -55,6 +61,16 @@ def evaluation_record(step: int, out: dict, split: dict) -> dict:
                 ev["model_error"][key[len("model_error_"):]] = {
                     name: curve[:, :, list(members)].mean(2).tolist() for name, members in split.items()}
     return ev
+
+
+def first_passing(evaluations: list[dict], split: str, threshold: float, seed: int | None = None) -> int | None:
+    """The loop step of the first evaluation whose few-shot return on `split` (mean over seeds,
+    or of one `seed`) is at least `threshold`; None if none is."""
+    for ev in evaluations:
+        cell = ev.get("fewshot", {}).get("split", {}).get(split)
+        if cell is not None and (cell["mean"] if seed is None else cell["per_seed"][seed]) >= threshold:
+            return int(ev["step"])
+    return None
 
 
 def parameter_count(agent) -> dict:
@@ -90,9 +106,11 @@ def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: 
         last = evaluations[-1]
         spread = cfg.seeds >= 2
         few = last.get("fewshot")
+        how = (f"z inferred online from {last['adaptation']['steps'][-1]} transitions per member"
+               if "adaptation" in last else "θ fitted on held-out transitions")
         lines.append(f"evaluation at loop step {last['step']} ({cfg.eval_episodes} episode(s) per member, mean"
                      + (" ± standard error over seeds" if spread else " of the one seed")
-                     + ("; few-shot: θ fitted on held-out transitions" if few else "") + "):")
+                     + (f"; few-shot: {how}" if few else "") + "):")
         label = lambda name: f"{name} ({','.join(envs.MEMBERS[m] for m in last['members_by_split'][name])})"
         cell = lambda v: f"{v['mean']:8.1f}" + (f" ± {v['stderr']:.1f}" if spread else "")
         for name, v in last["split"].items():
@@ -103,6 +121,13 @@ def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: 
         lines.append(f"  per member     {row(last['member_mean'])}")
         if few:
             lines.append(f"  few-shot       {row(few['member_mean'])}")
+        threshold = getattr(cfg, "pearl", None) and cfg.pearl.threshold
+        if few and threshold is not None:
+            passed = {name: first_passing(evaluations, name, threshold) for name in ("interpolation", "extrapolation")
+                      if name in last["split"]}
+            lines.append(f"  few-shot mean first >= {threshold:g}: " + ", ".join(
+                f"{name} at loop step {step}" if step is not None else f"{name} not yet"
+                for name, step in passed.items()))
     if "state_bytes" in timings:
         mib = lambda b: f"{b / 2**20:,.1f} MiB"
         lines.append(f"memory: train state {mib(timings['state_bytes'])}, of it the replay "

@@ -21,6 +21,7 @@ import envs
 from hipjax import checkpoint, records
 from hipjax import config as config_lib
 from hipjax import logging as runlog
+from hipjax.algorithms import REGISTRY
 from hipjax.config import Config, ConfigError
 from hipjax.program import Program
 
@@ -81,6 +82,11 @@ def schedule_warnings(config: Config) -> list[str]:
     if config.eval_every > config.steps:
         out.append(f"eval_every ({config.eval_every}) > steps ({config.steps}): the only evaluation is the "
                    "one at the end")
+    own = {k: v for k, v in REGISTRY[config.algo].defaults.items() if config_lib.get(config, k) != v}
+    if own:
+        out.append(f"{config.algo} runs with " + ", ".join(f"{k}={config_lib.get(config, k)!r}" for k in own)
+                   + " where its published defaults are " + ", ".join(f"{k}={v!r}" for k, v in own.items())
+                   + " (Config.preset('cpu', algo=...) and the CLI start from them)")
     return out
 
 

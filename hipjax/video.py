@@ -67,7 +67,7 @@ def record_episodes(program, agent, members: list[int], episodes: int, key, agen
     def run(key):
         k_reset, k_act = jax.random.split(key)
         state = family.reset_members(model, k_reset, ids)
-        acting = algo.init_acting(agent, state.member)
+        acting = algo.init_acting(agent, state.member, jax.random.fold_in(k_reset, 1))
 
         def body(carry, k):
             state, total, alive = carry

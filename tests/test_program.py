@@ -287,7 +287,7 @@ def test_warmup_burst_and_the_protocol_hooks_the_program_runs_through():
                           "reward_seen": jnp.zeros(())},
         act=act,
         update=update, sample=marked,
-        init_acting=lambda agent, member: jnp.zeros(member.shape, jnp.int32),
+        init_acting=lambda agent, member, key: jnp.zeros(member.shape, jnp.int32),
         observe=lambda agent, acting, transition: acting + (transition.member >= 0))
     state, _ = jax.jit(program._train_chunk)(jax.jit(program._init)(jax.random.PRNGKey(0)))
     # Loop steps 10..19 update: 10 at step 10 (the burst), then one at each of 11..19.

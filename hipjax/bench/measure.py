@@ -132,6 +132,8 @@ def update_timer(program: Program, n_updates: int, key) -> tuple[Timer, dict]:
     k_agent, k_batch, k_run = jax.random.split(key, 3)
     agent = jax.jit(algo.init)(k_agent)
     batch = random_batch(k_batch, shape, fam.obs_spec, fam.action_size, program.train_members)
+    if algo.random_batch is not None:      # what its update reads beyond the RL batch (PEARL's contexts)
+        batch = algo.random_batch(jax.random.fold_in(k_batch, 1), batch)
 
     flops, flops_note, flops_by_step = schedule_flops(algo, cfg, agent, batch, k_run)
 
