@@ -17,6 +17,13 @@ REFERENCE = {
     "hipbmdp.theta_dim": 50, "env.fidelity": "dmc", "env.action_repeat": 2,
 }
 ALPHA_PSI = {"finger_spin_v0": 0.1, "cheetah_run_v0": 0.1, "walker_run_v0": 1.0, "walker_run_v1": 0.01}
+# katerakelly/oyster configs/default.py and launch_experiment.py: PEARL's SAC and its replay.
+PEARL_REFERENCE = {"sac.hidden": (300, 300, 300), "sac.actor_lr": 3e-4, "sac.critic_lr": 3e-4,
+                   "sac.critic_tau": 0.005, "sac.init_temperature": 0.2, "sac.actor_update_period": 1,
+                   "sac.target_update_period": 1, "batch_size": 256,
+                   "updates_per_step": 1, "update": "joint", "replay_capacity": 1_000_000,
+                   "pearl.latent_size": 5, "pearl.context_size": 64, "pearl.kl_weight": 0.1,
+                   "pearl.context_lr": 3e-4, "pearl.context_hidden": (200, 200, 200)}
 DISTRAL_ALPHA = {"finger_spin_v0": 0.05, "cheetah_run_v0": 0.01, "walker_run_v0": 0.05, "walker_run_v1": 0.01}
 
 
@@ -29,9 +36,13 @@ def _get(config, dotted):
 @pytest.mark.parametrize("algo", ALGOS)
 def test_paper_preset_is_what_the_paper_ran_for_every_algorithm(algo):
     config = hipjax.Config.preset("paper", algo=algo, **{"env.name": "cheetah_run_v0"})
-    for field, value in REFERENCE.items():
+    pearl = algo.startswith("pearl")
+    reference = {**REFERENCE, **PEARL_REFERENCE} if pearl else REFERENCE
+    for field, value in reference.items():
         assert _get(config, field) == value, field
     assert config.env.name == "cheetah_run_v0" and config.algo == algo
+    if pearl:
+        return
     assert config.replay_capacity == 1_000_000 // 4          # one shared buffer of 1e6, four members
     if algo in ("pcgrad", "gradnorm"):
         # One stratified batch; as many gradient steps per loop step as the per-member methods, on

@@ -61,3 +61,8 @@ def test_every_algorithm_traces_on_the_family(family):
             assert out["fewshot_returns"].shape == (SEEDS, 8)
             assert out["theta"].shape == (SEEDS, 8, program.config.hipbmdp.theta_dim)
             assert out["model_error_k100"].shape == (SEEDS, program.config.hipbmdp.fewshot_steps + 1, 8)
+        if algo in ("pearl", "pearl_hipbmdp"):
+            p = program.config.pearl
+            assert out["fewshot_returns"].shape == (SEEDS, 8)
+            assert out["adaptation_returns"].shape == (SEEDS, p.adapt_points - 1, 8)
+            assert out["z_fewshot"].shape == (SEEDS, 8, p.latent_size)
