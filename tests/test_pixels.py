@@ -9,11 +9,14 @@ import pytest
 
 import envs
 import hipjax
-from hipjax import conv, losses, networks
+from hipjax import algorithms, conv, losses, networks
 from hipjax import replay as replay_lib
 from hipjax.agents import sac
 from hipjax.config import ALGOS, ConfigError
 from hipjax.program import Program
+
+# Every algorithm but the meta-RL ones, which are the paper's state setting (refused on pixels).
+PIXEL_ALGOS = tuple(a for a in ALGOS if not algorithms.REGISTRY[a].state_only)
 
 
 @pytest.mark.parametrize("shape,stride", [((3, 17, 16, 9), 2), ((2, 12, 13, 32), 1), ((1, 8, 8, 3), 2)])
@@ -80,7 +83,7 @@ def _pixel_config(algo, **overrides):
 
 
 def test_every_algorithm_traces_on_pixels(pixel_family):
-    for algo in ALGOS:
+    for algo in PIXEL_ALGOS:
         program = Program(_pixel_config(algo), pixel_family)
         state = jax.eval_shape(program._init, jax.random.PRNGKey(0))
         frames = state.seeds.replay.frames

@@ -175,8 +175,8 @@ def test_per_task_updates_see_one_member_each_and_train_the_actor_on_each():
         replay = replay_lib.add(replay, _transition(3, float(i), member).replace(
             obs=jnp.zeros((3, program.family.obs_size)), next_obs=jnp.zeros((3, program.family.obs_size)),
             action=jnp.zeros((3, 1))))
-    metrics = jax.jit(lambda agent, replay, step: program._updates(agent, replay, jax.random.PRNGKey(1), step)[1])(
-        seed.agent, replay, jnp.int32(0))                       # loop step 0 is an actor step
+    updates = lambda agent, replay, step: program._updates(agent, replay, seed.acting, jax.random.PRNGKey(1), step)
+    metrics = jax.jit(updates)(seed.agent, replay, jnp.int32(0))[1]      # loop step 0 is an actor step
     # Means over the three per-member updates: each saw B rows of one member, every member once.
     assert float(metrics["one_member"]) == 1.0 and float(metrics["rows"]) == TINY.batch_size
     assert float(metrics["member_code"]) * 3 == pytest.approx(2 ** 0 + 2 ** 2 + 2 ** 3)
@@ -266,12 +266,14 @@ def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tm
 def test_warmup_burst_and_the_protocol_hooks_the_program_runs_through():
     """The original's schedule: at loop step warmup_steps, warmup_steps updates at once, then one
     per loop step. A counter beside the real SAC agent counts the updates the program makes; the
-    same wrapped algorithm checks that the program reads the replay through `sample`, and
-    carries `init_acting`'s state through `observe` into `act`."""
+    same wrapped algorithm checks that the program reads the replay through `sample` (given the
+    acting state), and carries `init_acting`'s state through `observe` into `act`."""
     config = dataclasses.replace(TINY, seeds=1, warmup_burst=True)
     program = train_lib.build(config)
     real = program.algo
-    marked = lambda replay, key, b: real.sample(replay, key, b).replace(reward=jnp.full((3, b), 7.0))
+    def marked(replay, key, b, acting):
+        chex.assert_shape(acting, (3,))                    # the training members' acting state
+        return real.sample(replay, key, b, acting).replace(reward=jnp.full((3, b), 7.0))
 
     def update(agent, batch, key, step):
         inner, metrics = real.update(agent["agent"], batch, key, step)
