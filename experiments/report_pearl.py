@@ -12,7 +12,9 @@ DIR/table.md gives, per family and method:
 - the last evaluation's zero-shot and few-shot returns per held-out split, mean ± standard error
   over seeds, then each seed's;
 - the loop step at which the few-shot return first reaches the run's `pearl.threshold`, for the
-  seed mean and for each seed.
+  seed mean and for each seed;
+- how far apart the members' few-shot posterior means are: per seed, the norm of their standard
+  deviation over the eight members, over the posterior's mean standard deviation.
 """
 
 from __future__ import annotations
@@ -45,6 +47,12 @@ def _cell(values):
     v = np.asarray(values, dtype=float)
     se = v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
     return f"{v.mean():.0f} ± {se:.0f} ({', '.join(f'{x:.0f}' for x in v)})"
+
+
+def _z_spread(ev):
+    z, var = np.asarray(ev["z_fewshot"]), np.asarray(ev["z_fewshot_variance"])     # [S, 8, Z]
+    ratio = np.linalg.norm(z.std(1), axis=-1) / np.sqrt(var).mean((1, 2))
+    return ", ".join(f"{r:.1f}" for r in ratio)
 
 
 def _passing(evals, split, threshold, seeds):
@@ -82,8 +90,9 @@ def main(argv=None):
         threshold = runs[0][1]["pearl"]["threshold"]
         lines += [f"## {family}", "", f"Threshold {threshold:g} (fixed before the runs).", "",
                   "| method | parameters | gradient steps | last eval | split | zero-shot | few-shot after "
-                  f"{runs[0][1]['pearl']['adapt_steps']} steps | few-shot first >= threshold at loop step |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  f"{runs[0][1]['pearl']['adapt_steps']} steps | few-shot first >= threshold at loop step "
+                  "| z spread over members / posterior std, per seed |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for run, config in runs:
             evals = _evals(run)
             last = evals[-1]
@@ -93,13 +102,13 @@ def main(argv=None):
                 lines.append(f"| {config['algo']} | {params:,} | {updates:,} | {last['step']} | {split} "
                              f"| {_cell(last['split'][split]['per_seed'])} "
                              f"| {_cell(last['fewshot']['split'][split]['per_seed'])} "
-                             f"| {_passing(evals, split, threshold, config['seeds'])} |")
-        lines += ["", "Few-shot return (held-out mean over seeds) per evaluation:", "",
+                             f"| {_passing(evals, split, threshold, config['seeds'])} | {_z_spread(last)} |")
+        lines += ["", "Few-shot return per evaluation (held-out split, mean ± standard error over seeds):", "",
                   "| loop step | " + " | ".join(f"{c['algo']} {s}" for _, c in runs for s in SPLITS) + " |",
                   "|---|" + "---|" * (2 * len(runs))]
         by_step = [{e["step"]: e for e in _evals(run)} for run, _ in runs]
         for step in sorted(set().union(*by_step)):
-            cells = [f"{t[step]['fewshot']['split'][s]['mean']:.0f}" if step in t else "" for t in by_step
+            cells = [_cell(t[step]["fewshot"]["split"][s]["per_seed"]) if step in t else "" for t in by_step
                      for s in SPLITS]
             lines.append(f"| {step} | " + " | ".join(cells) + " |")
         lines.append("")

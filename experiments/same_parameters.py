@@ -6,6 +6,11 @@ after one training chunk, and its evaluation's outputs, hashed (SHA-256 of every
 
 Every compile runs at XLA's backend optimisation level 0 (fast to compile; the comparison is
 between programs compiled alike). --check exits 1 and names each algorithm whose hashes differ.
+
+The hashes depend on the machine as well as the code (XLA's CPU code generation): on a machine
+other than the one that wrote the file, write the reference at the old commit first (e.g. from
+a `git worktree` of it), then check the new one. The committed file was written on the
+project's machine on 2026-12-17, at the commit it names.
 """
 
 from __future__ import annotations
@@ -75,9 +80,12 @@ def main(argv=None) -> int:
         return 0
     with open(args.check) as f:
         saved = json.load(f)
-    differ = [f"{algo}.{part}" for algo in now for part in now[algo] if saved["hashes"][algo][part] != now[algo][part]]
+    new = [algo for algo in now if algo not in saved["hashes"]]
+    differ = [f"{algo}.{part}" for algo in now if algo not in new for part in now[algo]
+              if saved["hashes"][algo][part] != now[algo][part]]
     print(f"against {args.check} (commit {saved['commit']}): "
-          + ("identical" if not differ else "DIFFERENT: " + ", ".join(differ)))
+          + ("identical" if not differ else "DIFFERENT: " + ", ".join(differ))
+          + (f"; no saved hashes for {', '.join(new)} (new since)" if new else ""))
     return 1 if differ else 0
 
 
