@@ -68,6 +68,11 @@ def kl_to_standard_normal(mean: jax.Array, variance: jax.Array) -> jax.Array:
     return 0.5 * jnp.sum(variance + mean ** 2 - 1.0 - jnp.log(variance), axis=-1)
 
 
+def per_sample(z: jax.Array, rl: Transition) -> jax.Array:
+    """A member's z [T, Z] for each of its samples [T, B, Z]."""
+    return jnp.broadcast_to(z[:, None], rl.obs.shape[:2] + z.shape[-1:])
+
+
 @struct.dataclass
 class PEARLState:
     sac: sac.SACState             # actor and critics read [s, z]; no encoder of observations
@@ -205,7 +210,7 @@ class PEARL:
         ‖μ_i − μ_j‖ to W2(T(s_i, a_i, μ_i), T(s_j, a_j, μ_j)), the W2 a fixed target."""
         shift = jax.random.randint(key, (), 1, max(rl.reward.shape[0], 2))
         roll = lambda x: jnp.roll(x, -shift, axis=0)
-        tile = lambda z: jnp.broadcast_to(z[:, None], rl.obs.shape[:2] + z.shape[-1:])
+        tile = lambda z: per_sample(z, rl)
         frozen = jax.lax.stop_gradient(dynamics_params)
         dyn = lambda s, a, z: self.dynamics.apply(frozen, s, a, jax.lax.stop_gradient(z))
         m1, s1 = dyn(rl.obs, rl.action, tile(z_mean))
@@ -216,8 +221,7 @@ class PEARL:
 
     def actor_features(self, rl: Transition, z: jax.Array) -> jax.Array:
         """[s, sg(z)] [T·B, O + Z], what the actor reads: no gradient reaches q_φ through it."""
-        tiled = jnp.broadcast_to(z[:, None], rl.obs.shape[:2] + z.shape[-1:])
-        features = jax.lax.stop_gradient(self.with_z(rl.obs, tiled))
+        features = jax.lax.stop_gradient(self.with_z(rl.obs, per_sample(z, rl)))
         return features.reshape((-1, features.shape[-1]))
 
     def _posterior_z(self, context_params, context, noise):
@@ -233,7 +237,7 @@ class PEARL:
         k_noise, k_critic, k_pair = jax.random.split(key, 3)
         mean, var, z = self._posterior_z(context_params, batch.context, jax.random.normal(k_noise, (
             rl.reward.shape[0], self.p.latent_size)))
-        tile = lambda v: jnp.broadcast_to(v[:, None], rl.obs.shape[:2] + v.shape[-1:])
+        tile = lambda v: per_sample(v, rl)
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
         critic_loss, q_mean = sac.critic_loss_fn(
             critic_params, agent.sac, self.sac_cfg, flat(self.with_z(rl.obs, tile(z))), flat(rl.action),
