@@ -122,8 +122,7 @@ REGISTRY = {
                    state_only=True, sections=("pearl",), defaults=PEARL_DEFAULTS,
                    paper_defaults=PEARL_PAPER),
     "pearl_hipbmdp": Entry("hipjax.agents.pearl", {"sac.encoder": "none"}, joint_only=True, state_only=True,
-                           sections=("pearl",), defaults=PEARL_DEFAULTS,
-                   paper_defaults=PEARL_PAPER),
+                           sections=("pearl",), defaults=PEARL_DEFAULTS, paper_defaults=PEARL_PAPER),
 }
 ALGOS = tuple(REGISTRY)
 
