@@ -54,13 +54,23 @@ def product_of_gaussians(mean: jax.Array, variance: jax.Array, mask: jax.Array |
     """The product of the factors N(mean_t, variance_t) over axis -2 ([..., N, Z] -> [..., Z]),
     normalised: precision Σ 1/σ_t², mean σ²·Σ μ_t/σ_t². `mask` [..., N] keeps some factors; with
     none kept the result is the prior N(0, I)."""
-    precision = 1.0 / jnp.maximum(variance, VARIANCE_MIN)
+    precision = factor_precision(variance)
     if mask is not None:
         precision = precision * mask[..., None]
-    total = precision.sum(-2)
-    any_factor = total > 0
-    var = jnp.where(any_factor, 1.0 / jnp.where(any_factor, total, 1.0), 1.0)
-    return jnp.where(any_factor, var * (precision * mean).sum(-2), 0.0), var
+    return gaussian_of_sums(precision.sum(-2), (precision * mean).sum(-2))
+
+
+def factor_precision(variance: jax.Array) -> jax.Array:
+    """1/σ_t², the variance clamped as oyster does."""
+    return 1.0 / jnp.maximum(variance, VARIANCE_MIN)
+
+
+def gaussian_of_sums(precision: jax.Array, weighted: jax.Array):
+    """(mean, variance) of a product of factors from its sums Σ 1/σ_t² and Σ μ_t/σ_t²; with no
+    factor (a zero precision) the prior N(0, I)."""
+    some = precision > 0
+    var = jnp.where(some, 1.0 / jnp.where(some, precision, 1.0), 1.0)
+    return jnp.where(some, var * weighted, 0.0), var
 
 
 def kl_to_standard_normal(mean: jax.Array, variance: jax.Array) -> jax.Array:
@@ -291,22 +301,15 @@ class PEARL:
         members = len(rollouts.family.members)
         z_size = self.p.latent_size
 
-        def posterior_of(carry):
-            # Running sums of the factors; no factor yet is the prior.
-            precision, weighted = carry
-            some = precision > 0
-            var = jnp.where(some, 1.0 / jnp.where(some, precision, 1.0), 1.0)
-            return jnp.where(some, var * weighted, 0.0), var
-
         def act(carry, obs, member, k):
-            mean, var = posterior_of(carry)
+            mean, var = gaussian_of_sums(*carry)          # running sums of the factors so far
             k_z, k_act = jax.random.split(k)
             z = mean + jnp.sqrt(var) * jax.random.normal(k_z, mean.shape)
             return sac.act(agent.sac, self.sac_cfg, self.with_z(obs, z[member]), k_act, True)
 
         def observe(carry, tr):
             mean, var = self.factors(agent.context_params, self.context_vector(tr))    # [M, Z]
-            precision = 1.0 / jnp.maximum(var, VARIANCE_MIN)
+            precision = factor_precision(var)
             return carry[0] + precision, carry[1] + precision * mean
 
         zeros = jnp.zeros((members, z_size))
