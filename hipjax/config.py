@@ -13,6 +13,7 @@ from typing import Any
 
 from hipjax.algorithms import ALGOS, REGISTRY
 from hipjax.knobs import ConfigError, _in_range, _is_int, _positive, _positive_ints, _require, _validate, _widths, knob
+from hipjax.precision import PRECISIONS
 from hipjax.sections import BaselineConfig, HiPBMDPConfig, PEARLConfig
 
 # Baselines whose gradient combiners need every task's rows in one batch.
@@ -98,6 +99,10 @@ class SACConfig:
     encoder_hidden: tuple[int, ...] = knob((256,), "hidden widths of the encoder φ")
     latent_dim: int = knob(50, "size of the latent state z = φ(o)")
     encoder_tau: float = knob(0.05, "Polyak rate of the target encoder (the original's 0.05)")
+    precision: str = knob("f32", "matrix products of every network of the agent (actor, critics, φ, ψ, T, R, q_φ, "
+                                 "convs): f32, or bf16 inputs with float32 accumulation, parameters, optimiser and "
+                                 "losses (fast on CPUs with AMX or AVX-512-BF16 and on GPUs; README, Precision)",
+                          choices=PRECISIONS)
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(self.hidden))

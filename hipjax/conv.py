@@ -19,7 +19,10 @@ GRADIENTS = ("patches", "lax")
 _DIMENSIONS = ("NHWC", "HWIO", "NHWC")
 
 
-def _conv(x, kernel, stride: int):
+def _conv(x, kernel, stride: int, precision: str = "f32"):
+    if precision == "bf16":     # bf16 inputs, float32 accumulation and output (hipjax.precision)
+        return lax.conv_general_dilated(x.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16), (stride, stride),
+                                        "VALID", dimension_numbers=_DIMENSIONS, preferred_element_type=jnp.float32)
     return lax.conv_general_dilated(x, kernel, (stride, stride), "VALID", dimension_numbers=_DIMENSIONS)
 
 
@@ -30,16 +33,16 @@ def patches(x: jax.Array, size: tuple[int, int], stride: int, out: tuple[int, in
                             for i in range(kh) for j in range(kw)], axis=-1)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _conv_patches(x, kernel, stride):
-    return _conv(x, kernel, stride)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _conv_patches(x, kernel, stride, precision):
+    return _conv(x, kernel, stride, precision)
 
 
-def _conv_patches_fwd(x, kernel, stride):
-    return _conv(x, kernel, stride), (x, kernel)
+def _conv_patches_fwd(x, kernel, stride, precision):
+    return _conv(x, kernel, stride, precision), (x, kernel)
 
 
-def _conv_patches_bwd(stride, residuals, g):
+def _conv_patches_bwd(stride, precision, residuals, g):
     x, kernel = residuals
     kh, kw, cin, cout = kernel.shape
     h, w = x.shape[1:3]
@@ -50,25 +53,35 @@ def _conv_patches_bwd(stride, residuals, g):
     padded = lax.pad(g, jnp.zeros((), g.dtype),
                      ((0, 0, 0), (kh - 1, kh - 1 + rest_h, stride - 1), (kw - 1, kw - 1 + rest_w, stride - 1),
                       (0, 0, 0)))
-    dx = _conv(padded, jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2), 1)
+    dx = _conv(padded, jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2), 1, precision)
     # Kernel gradient: patches^T · cotangent, as a batched product over row blocks (a single long
     # contraction runs on one core).
     rows = g.shape[0] * ho * wo
     blocks = next(b for b in (16, 8, 4, 2, 1) if rows % b == 0)
     p = patches(x, (kh, kw), stride, (ho, wo)).reshape(blocks, rows // blocks, kh * kw * cin)
-    dk = lax.dot_general(p, g.reshape(blocks, rows // blocks, cout), (((1,), (1,)), ((0,), (0,)))).sum(0)
-    return dx, dk.reshape(kernel.shape).astype(kernel.dtype)
+    g_blocks = g.reshape(blocks, rows // blocks, cout)
+    if precision == "bf16":     # the transpose materialised, so the product is a plain one (hipjax.precision)
+        p_t = lax.optimization_barrier(p.astype(jnp.bfloat16).transpose(0, 2, 1))
+        dk = lax.dot_general(p_t, g_blocks.astype(jnp.bfloat16), (((2,), (1,)), ((0,), (0,))),
+                             preferred_element_type=jnp.float32).sum(0)
+    else:
+        dk = lax.dot_general(p, g_blocks, (((1,), (1,)), ((0,), (0,)))).sum(0)
+    return dx.astype(x.dtype), dk.reshape(kernel.shape).astype(kernel.dtype)
 
 
 _conv_patches.defvjp(_conv_patches_fwd, _conv_patches_bwd)
 
 
-def conv2d(x: jax.Array, kernel: jax.Array, stride: int = 1, gradient: str = "patches") -> jax.Array:
+def conv2d(x: jax.Array, kernel: jax.Array, stride: int = 1, gradient: str = "patches",
+           precision: str = "f32") -> jax.Array:
     """VALID convolution of x [N, H, W, C] with kernel [kh, kw, C, O]; the forward pass is
-    lax.conv either way, `gradient` picks how the kernel gradient is formed."""
+    lax.conv either way, `gradient` picks how the kernel gradient is formed, `precision` the
+    inputs' rounding (float32 output either way)."""
     if gradient not in GRADIENTS:
         raise ValueError(f"unknown convolution gradient {gradient!r}; choose one of {', '.join(GRADIENTS)}")
-    return _conv(x, kernel, stride) if gradient == "lax" else _conv_patches(x, kernel, stride)
+    if gradient == "lax":
+        return _conv(x, kernel, stride, precision)
+    return _conv_patches(x, kernel, stride, precision)
 
 
 def upsample_input(x: jax.Array, kernel_size: int, stride: int, output_padding: int = 0) -> jax.Array:

@@ -9,26 +9,43 @@ import jax
 import jax.numpy as jnp
 
 from hipjax import conv
+from hipjax.precision import bf16_matmul
 
 
 # The original (SAC-AE, mtrl) initialises linear layers orthogonally. Orthogonal init needs a
 # LAPACK QR, which on jaxlib 0.10.2's CPU backend takes ~0.2 s per 256x256 matrix and, vmapped
 # over seeds inside a jitted init, intermittently never returned (all XLA threads idle in a
 # futex wait). So: fan-in variance scaling (LeCun normal), zero bias.
-def _dense(features: int) -> nn.Dense:
+def _dense(features: int, precision: str = "f32") -> nn.Module:
+    if precision == "bf16":
+        return Dense(features)
     return nn.Dense(features, kernel_init=nn.initializers.lecun_normal(), bias_init=nn.initializers.zeros)
+
+
+class Dense(nn.Module):
+    """nn.Dense's parameters (the same names, shapes and init, so a checkpoint reads in either
+    precision) with the product in bf16 (hipjax.precision)."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        return bf16_matmul(x, kernel) + bias
 
 
 class MLP(nn.Module):
     hidden: tuple[int, ...]
     out: int
     activate_final: bool = False
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
-            x = nn.relu(_dense(width)(x))
-        x = _dense(self.out)(x)
+            x = nn.relu(_dense(width, self.precision)(x))
+        x = _dense(self.out, self.precision)(x)
         return nn.relu(x) if self.activate_final else x
 
 
@@ -39,10 +56,12 @@ class TanhGaussianActor(nn.Module):
     action_size: int
     log_std_min: float
     log_std_max: float
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, features: jax.Array) -> tuple[jax.Array, jax.Array]:
-        mean, raw = jnp.split(MLP(self.hidden, 2 * self.action_size)(features), 2, axis=-1)
+        mlp = MLP(self.hidden, 2 * self.action_size, precision=self.precision)
+        mean, raw = jnp.split(mlp(features), 2, axis=-1)
         # A smooth squashing rather than a clip keeps a gradient at the bounds (original's choice).
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (jnp.tanh(raw) + 1)
         return mean, log_std
@@ -52,11 +71,13 @@ class TwinCritic(nn.Module):
     """Two independent Q heads; the minimum of both curbs over-estimation."""
 
     hidden: tuple[int, ...]
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, features: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate([features, action], axis=-1)
-        return MLP(self.hidden, 1)(x)[..., 0], MLP(self.hidden, 1)(x)[..., 0]
+        q1, q2 = (MLP(self.hidden, 1, precision=self.precision)(x) for _ in range(2))
+        return q1[..., 0], q2[..., 0]
 
 
 class StateEncoder(nn.Module):
@@ -65,10 +86,11 @@ class StateEncoder(nn.Module):
 
     hidden: tuple[int, ...]
     latent_dim: int
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return jnp.tanh(nn.LayerNorm()(MLP(self.hidden, self.latent_dim)(obs)))
+        return jnp.tanh(nn.LayerNorm()(MLP(self.hidden, self.latent_dim, precision=self.precision)(obs)))
 
 
 class TaskEncoder(nn.Module):
@@ -78,11 +100,12 @@ class TaskEncoder(nn.Module):
     embedding_dim: int
     hidden: int
     theta_dim: int
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, member: jax.Array) -> jax.Array:
         x = nn.Embed(self.num_ids, self.embedding_dim)(member)
-        return MLP((self.hidden,), self.theta_dim)(nn.relu(x))
+        return MLP((self.hidden,), self.theta_dim, precision=self.precision)(nn.relu(x))
 
 
 class GaussianDynamics(nn.Module):
@@ -94,11 +117,13 @@ class GaussianDynamics(nn.Module):
     learn_std: bool
     std_min: float = 1e-4
     std_max: float = 10.0
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, z: jax.Array, action: jax.Array, theta: jax.Array) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate([z, action, theta], axis=-1)
-        out = MLP((self.hidden, self.hidden), 2 * self.latent_dim if self.learn_std else self.latent_dim)(x)
+        out = MLP((self.hidden, self.hidden), 2 * self.latent_dim if self.learn_std else self.latent_dim,
+                  precision=self.precision)(x)
         if not self.learn_std:
             return out, jnp.ones_like(out)
         mean, raw = jnp.split(out, 2, axis=-1)
@@ -119,6 +144,7 @@ class PixelEncoder(nn.Module):
     layers: int
     latent_dim: int
     gradient: str = "patches"
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -126,8 +152,8 @@ class PixelEncoder(nn.Module):
         x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0
         for i in range(self.layers):
             kernel, bias = _conv_kernel(self, f"conv_{i}", x.shape[-1], self.filters)
-            x = nn.relu(conv.conv2d(x, kernel, 2 if i == 0 else 1, self.gradient) + bias)
-        x = _dense(self.latent_dim)(x.reshape(x.shape[0], -1))
+            x = nn.relu(conv.conv2d(x, kernel, 2 if i == 0 else 1, self.gradient, self.precision) + bias)
+        x = _dense(self.latent_dim, self.precision)(x.reshape(x.shape[0], -1))
         return jnp.tanh(nn.LayerNorm()(x)).reshape(lead + (self.latent_dim,))
 
 
@@ -147,19 +173,20 @@ class PixelDecoder(nn.Module):
     image_size: int
     channels: int
     gradient: str = "patches"
+    precision: str = "f32"
 
     @nn.compact
     def __call__(self, z: jax.Array) -> jax.Array:
         side = conv_output_side(self.image_size, self.layers)
         lead = z.shape[:-1]
-        x = nn.relu(_dense(self.filters * side * side)(z.reshape(-1, z.shape[-1])))
+        x = nn.relu(_dense(self.filters * side * side, self.precision)(z.reshape(-1, z.shape[-1])))
         x = x.reshape(-1, side, side, self.filters)
         for i in range(self.layers - 1):
             kernel, bias = _conv_kernel(self, f"deconv_{i}", self.filters, self.filters)
-            x = nn.relu(conv.conv2d(conv.upsample_input(x, 3, 1), kernel, 1, self.gradient) + bias)
+            x = nn.relu(conv.conv2d(conv.upsample_input(x, 3, 1), kernel, 1, self.gradient, self.precision) + bias)
         # Stride 2 back to the frames' side: output_padding 1 for an even side (84 -> 41 -> 84).
         first_side = (self.image_size - 3) // 2 + 1
         kernel, bias = _conv_kernel(self, f"deconv_{self.layers - 1}", self.filters, self.channels)
         x = conv.conv2d(conv.upsample_input(x, 3, 2, self.image_size - 2 * first_side - 1), kernel, 1,
-                        self.gradient) + bias
+                        self.gradient, self.precision) + bias
         return x.reshape(lead + x.shape[1:])

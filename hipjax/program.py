@@ -159,10 +159,20 @@ class Program:
                        reward=jnp.mean(env.reward))
         return s, metrics
 
+    def _over_seeds(self, step, seeds: SeedState):
+        """`_iteration` on every seed. One seed runs unbatched: under a size-1 vmap XLA's CPU
+        backend keeps every product a batched dot_general, measured 1.5-1.8x slower than the
+        plain dot at width 1024 (experiments/results/README.md, Speed). Same values either way
+        up to float rounding (tests/test_program.py)."""
+        if seeds.key.shape[0] == 1:
+            seed, metrics = self._iteration(step, jax.tree.map(lambda x: x[0], seeds))
+            return jax.tree.map(lambda x: x[None], (seed, metrics))
+        return jax.vmap(self._iteration, in_axes=(None, 0))(step, seeds)
+
     def _train_chunk(self, state: TrainState):
         def body(carry, _):
             step, seeds = carry
-            seeds, metrics = jax.vmap(self._iteration, in_axes=(None, 0))(step, seeds)
+            seeds, metrics = self._over_seeds(step, seeds)
             # Outside the seed vmap, so the reset stays a branch taken only when an episode ended.
             env = self.family.reset_ended(self.train_model, seeds.env, seed_axis=True)
             return (step + 1, seeds.replace(env=env)), metrics

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import re
 
 import chex
 import jax
@@ -104,6 +105,34 @@ def test_resume_reaches_the_same_state_as_an_uninterrupted_run(program, tmp_path
     # Metrics and evaluations were written for each chunk.
     assert len(hipjax.logging.read(str(tmp_path / "a"), "metrics")) == 2
     assert os.path.exists(tmp_path / "a" / "metrics.csv")
+
+
+def _size_one_batched_dots(fn, *args) -> int:
+    """The networks' dot_generals in fn's jaxpr (16 wide, TINY's hidden width) batched over a
+    leading axis of size 1, what a 1-seed vmap leaves."""
+    text = str(jax.make_jaxpr(fn)(*args))
+    pattern = r":\w+\[1,[\d,]*,16\] = dot_general\[\s*dimension_numbers=\(\(\[[\d, ]*\], \[[\d, ]*\]\), \(\[0"
+    return len(re.findall(pattern, text))
+
+
+def test_one_seed_runs_unbatched_and_follows_the_same_trajectory_as_a_seed_of_the_vmapped_program(program):
+    """seeds=1 skips the seed vmap (under a size-1 vmap every product stays a batched dot). Seed
+    0 of the 2-seed program, run alone from the same state, must take the same path."""
+    from hipjax.program import Program
+
+    one = Program(dataclasses.replace(TINY, seeds=1), program.family)
+    state = program.init(jax.random.PRNGKey(3))
+    alone = jax.tree.map(lambda x: jnp.array(x[:1] if x.ndim else x), state)     # copies: state is donated
+    size_one_vmap = lambda s: jax.vmap(one._iteration, in_axes=(None, 0))(s.step, s.seeds)
+    assert _size_one_batched_dots(size_one_vmap, alone) > 0 and _size_one_batched_dots(one._train_chunk, alone) == 0
+    (both, _), (single, _) = program.train_chunk(state), one.train_chunk(alone)
+    assert int(single.step) == 20
+    # Same branches (warm-up ends at 10, then updates) and the same RNG: replay, simulator and
+    # parameters agree to float rounding (a batched and a plain dot may round differently).
+    first = jax.tree.map(lambda x: x[:1], both.seeds)
+    for a, b in zip(_leaves(first), _leaves(single.seeds)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    assert not np.allclose(_leaves(first.agent)[0], _leaves(jax.tree.map(lambda x: x[1:], both.seeds.agent))[0])
 
 
 def test_warmup_acts_randomly_and_does_not_update(program, tmp_path):

@@ -83,9 +83,11 @@ class HiPBMDP:
             raise ConfigError(f"{config.algo}: the task-bisimulation loss pairs two different training "
                              f"members, but env.train_members has {len(self.train_members)}; train on "
                              "at least two members or use hipbmdp_nobisim")
-        self.psi = TaskEncoder(NUM_IDS, h.theta_dim, h.psi_hidden, h.theta_dim)
-        self.dynamics = GaussianDynamics(h.model_hidden, self.latent_dim, learn_std=h.model_loss == "nll")
-        self.reward = MLP((h.model_hidden,), 1)
+        precision = config.sac.precision
+        self.psi = TaskEncoder(NUM_IDS, h.theta_dim, h.psi_hidden, h.theta_dim, precision)
+        self.dynamics = GaussianDynamics(h.model_hidden, self.latent_dim, learn_std=h.model_loss == "nll",
+                                         precision=precision)
+        self.reward = MLP((h.model_hidden,), 1, precision=precision)
         self.model_opt = optax.adam(h.model_lr)
         # The original's reconstruction (SAC-AE's decoder, also in its DeepMDP): the whole next
         # stack decoded from T's predicted latent, on pixels only.
@@ -93,7 +95,7 @@ class HiPBMDP:
         if sac.is_frames(obs_spec.dtype) and h.decoder_weight > 0:
             c = config.sac
             self.decoder = PixelDecoder(c.conv_filters, c.conv_layers, obs_spec.shape[0], obs_spec.shape[-1],
-                                        c.conv_gradient)
+                                        c.conv_gradient, precision)
 
     # -- parameters -------------------------------------------------------------------------
     def init(self, key: jax.Array) -> HiPBMDPState:

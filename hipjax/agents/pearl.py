@@ -123,8 +123,10 @@ class PEARL:
                               f"env.train_members has {len(self.train_members)}; train on at least two or use pearl")
         self.context_dim = self.obs_size * (2 if p.next_obs_in_context else 1) + self.action_size + 1
         self.buffer_size = p.prior_episodes * env.episode_length
-        self.q = MLP(p.context_hidden, 2 * p.latent_size)
-        self.dynamics = GaussianDynamics(p.model_hidden, self.obs_size, learn_std=p.model_loss == "nll")
+        precision = config.sac.precision
+        self.q = MLP(p.context_hidden, 2 * p.latent_size, precision=precision)
+        self.dynamics = GaussianDynamics(p.model_hidden, self.obs_size, learn_std=p.model_loss == "nll",
+                                         precision=precision)
         self.context_opt, self.model_opt = optax.adam(p.context_lr), optax.adam(p.model_lr)
 
     # -- parameters -------------------------------------------------------------------------

@@ -46,8 +46,8 @@ class SACState:
 
 
 def _networks(cfg: SACConfig, action_size: int) -> tuple[TanhGaussianActor, TwinCritic]:
-    return (TanhGaussianActor(cfg.hidden, action_size, cfg.log_std_min, cfg.log_std_max),
-            TwinCritic(cfg.hidden))
+    return (TanhGaussianActor(cfg.hidden, action_size, cfg.log_std_min, cfg.log_std_max, cfg.precision),
+            TwinCritic(cfg.hidden, cfg.precision))
 
 
 def _optimizers(cfg: SACConfig):
@@ -74,8 +74,8 @@ def encoder_kind(cfg: SACConfig, obs_dtype) -> str:
 
 def encoder_module(cfg: SACConfig, obs_dtype=jnp.float32):
     if encoder_kind(cfg, obs_dtype) == "conv":
-        return PixelEncoder(cfg.conv_filters, cfg.conv_layers, cfg.latent_dim, cfg.conv_gradient)
-    return StateEncoder(cfg.encoder_hidden, cfg.latent_dim)
+        return PixelEncoder(cfg.conv_filters, cfg.conv_layers, cfg.latent_dim, cfg.conv_gradient, cfg.precision)
+    return StateEncoder(cfg.encoder_hidden, cfg.latent_dim, cfg.precision)
 
 
 def feature_size(cfg: SACConfig, obs_spec: jax.ShapeDtypeStruct) -> int:

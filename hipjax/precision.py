@@ -1,0 +1,67 @@
+"""Matrix products in bfloat16 with float32 accumulation (`sac.precision="bf16"`).
+
+Only the products' inputs are rounded to bf16: every product accumulates and returns float32,
+and parameters, optimiser state, activations between layers, losses and targets stay float32.
+
+Autodiff's backward pass of `x @ w` is two products in transposed layouts, `x.T @ g` and
+`g @ w.T`. XLA's CPU backend sends only the untransposed layout ([N, K] @ [K, M], both row-major)
+to oneDNN's bf16 kernels (AMX / AVX-512-BF16 on Xeons that have them); the transposed layouts
+went to a generic path measured at f32 speed (shared/PITFALLS.md). So the VJP here materialises
+both transposes behind an optimisation barrier, which keeps XLA from folding them back into the
+product's dimension numbers, and every product of the backward pass is a plain one.
+`tests/test_precision.py` checks the gradients against float32 and that no bf16 product of the
+compiled update contracts a transposed operand.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+PRECISIONS = ("f32", "bf16")
+
+
+def _plain_dot(a: jax.Array, b: jax.Array) -> jax.Array:
+    """[N, K] @ [K, M] in bf16, accumulated in float32."""
+    return jax.lax.dot_general(a.astype(jnp.bfloat16), b.astype(jnp.bfloat16), (((1,), (0,)), ((), ())),
+                               preferred_element_type=jnp.float32)
+
+
+def _materialised_transpose(a: jax.Array) -> jax.Array:
+    return jax.lax.optimization_barrier(a.T)
+
+
+def bf16_matmul(x: jax.Array, w: jax.Array) -> jax.Array:
+    """x [..., K] @ w [K, M], both float32 -> float32 [..., M], inputs rounded to bf16."""
+    if x.dtype != jnp.float32 or w.dtype != jnp.float32 or w.ndim != 2:
+        raise TypeError(f"bf16_matmul takes float32 x [..., K] and w [K, M], got {x.dtype}{list(x.shape)} and "
+                        f"{w.dtype}{list(w.shape)}")
+    return _bf16_matmul(x, w)
+
+
+@jax.custom_vjp
+def _bf16_matmul(x, w):
+    return _plain_dot(x.reshape(-1, x.shape[-1]), w).reshape(x.shape[:-1] + (w.shape[-1],))
+
+
+def _bf16_matmul_fwd(x, w):
+    # bf16 residuals: the backward pass sees the same rounded inputs as the forward product did.
+    return _bf16_matmul(x, w), (x.astype(jnp.bfloat16), w.astype(jnp.bfloat16))
+
+
+def _bf16_matmul_bwd(residuals, g):
+    xb, wb = residuals
+    rows = xb.reshape(-1, xb.shape[-1])
+    g_rows = g.reshape(-1, g.shape[-1])
+    dw = _plain_dot(_materialised_transpose(rows), g_rows)          # [K, N] @ [N, M]
+    dx = _plain_dot(g_rows, _materialised_transpose(wb))            # [N, M] @ [M, K]
+    return dx.reshape(xb.shape), dw
+
+
+_bf16_matmul.defvjp(_bf16_matmul_fwd, _bf16_matmul_bwd)
+
+
+def check(precision: str) -> str:
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
+    return precision

@@ -1,0 +1,161 @@
+"""sac.precision="bf16": products of bf16-rounded inputs accumulated in float32, against a
+float64 reference of the same rounded inputs and against float32; a backward pass made only of
+plain (untransposed) products; the same parameters in either precision."""
+
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hipjax
+from hipjax import algorithms, conv, networks
+from hipjax.config import ConfigError
+from hipjax.precision import bf16_matmul
+
+
+def _rounded(x) -> np.ndarray:
+    return np.asarray(jnp.asarray(x).astype(jnp.bfloat16).astype(jnp.float32), np.float64)
+
+
+def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products():
+    k = jax.random.split(jax.random.PRNGKey(0), 3)
+    x, w = jax.random.normal(k[0], (3, 40, 96)), jax.random.normal(k[1], (96, 24))
+    g = jax.random.normal(k[2], (3, 40, 24))
+    y, vjp = jax.vjp(bf16_matmul, x, w)
+    dx, dw = vjp(g)
+    assert y.dtype == dx.dtype == dw.dtype == jnp.float32 and dx.shape == x.shape and dw.shape == w.shape
+    xr, wr, gr = _rounded(x), _rounded(w), _rounded(g)
+    # Exact but for float32 accumulation: relative 1e-5 of the products' magnitude.
+    np.testing.assert_allclose(y, xr @ wr, rtol=0, atol=1e-5 * (np.abs(xr) @ np.abs(wr)).max())
+    np.testing.assert_allclose(dx, gr @ wr.T, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(dw, np.einsum("nk,nm->km", xr.reshape(-1, 96), gr.reshape(-1, 24)), rtol=0, atol=1e-3)
+    # And not float32's: the rounding is there (bf16 keeps 8 bits of mantissa).
+    exact = np.asarray(x, np.float64) @ np.asarray(w, np.float64)
+    assert 1e-4 < np.abs(np.asarray(y) - exact).max() / np.abs(exact).max() < 2e-2
+    with pytest.raises(TypeError, match="float32"):
+        bf16_matmul(x.astype(jnp.bfloat16), w)
+
+
+def _mlp_loss(precision):
+    mlp = networks.MLP((64, 64), 3, precision=precision)
+
+    def loss(params, x, y):
+        return jnp.mean((mlp.apply(params, x) - y) ** 2)
+
+    return mlp, loss
+
+
+def test_an_mlp_in_bf16_has_float32_parameters_and_gradients_within_bf16_tolerance_of_float32():
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    x, y = jax.random.normal(k[0], (256, 17)), jax.random.normal(k[1], (256, 3))
+    mlp32, loss32 = _mlp_loss("f32")
+    mlp16, loss16 = _mlp_loss("bf16")
+    params = mlp32.init(k[2], x)
+    # The same tree (names, shapes, init): a checkpoint reads in either precision.
+    assert jax.tree.structure(params) == jax.tree.structure(mlp16.init(k[2], x))
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(mlp16.init(k[2], x))):
+        np.testing.assert_array_equal(a, b)
+    g32, g16 = jax.grad(loss32)(params, x, y), jax.grad(loss16)(params, x, y)
+    # bf16 keeps 8 significant bits (relative rounding 2^-9 = 0.2%). On random targets the
+    # gradient is a sum of terms that mostly cancel, so the error grows layer by layer going
+    # back: measured 0.1-0.4% at the last layer and 1-5% at the first over three seeds. A wrong
+    # product (a transposed factor, a lost term) is off by O(1).
+    errors = [np.linalg.norm(a - b) / np.linalg.norm(a) for a, b in zip(jax.tree.leaves(g32), jax.tree.leaves(g16))]
+    assert all(b.dtype == jnp.float32 for b in jax.tree.leaves(g16))
+    assert all(0 < e < 0.08 for e in errors) and max(errors[-2:]) < 0.01, errors
+
+
+def _dots(hlo: str) -> list[tuple[str, str, str, str]]:
+    """(lhs_batch, lhs_contracting, rhs_batch, rhs_contracting) of every dot in optimised HLO."""
+    out = []
+    for line in hlo.splitlines():
+        if " dot(" not in line:
+            continue
+        dims = {name: re.search(rf"{name}=\{{([\d,]*)\}}", line) for name in
+                ("lhs_batch_dims", "lhs_contracting_dims", "rhs_batch_dims", "rhs_contracting_dims")}
+        out.append(tuple(m.group(1) if m else "" for m in dims.values()))
+    return out
+
+
+def _transposed(dot) -> bool:
+    """A dot is plain when lhs contracts its last dim and rhs its first after the batch dims
+    (our products are [.., N, K] @ [.., K, M])."""
+    lhs_batch, lhs_c, rhs_batch, rhs_c = dot
+    nb = len([d for d in lhs_batch.split(",") if d])
+    return lhs_c != str(nb + 1) or rhs_c != str(nb)
+
+
+@pytest.mark.parametrize("seeds", [None, 2])
+def test_the_bf16_backward_pass_is_made_of_plain_products(seeds):
+    """XLA's CPU backend sends only [N, K] @ [K, M] to its fast bf16 kernels; autodiff's own
+    backward pass of f32 has transposed ones (the check finds them there)."""
+    x, y = jnp.ones((128, 17)), jnp.ones((128, 3))
+    for precision, want_transposed in (("bf16", False), ("f32", True)):
+        mlp, loss = _mlp_loss(precision)
+        params = mlp.init(jax.random.PRNGKey(0), x)
+        grad = jax.grad(loss)
+        args = (params, x, y)
+        if seeds:
+            grad = jax.vmap(grad)
+            args = jax.tree.map(lambda a: jnp.stack([a] * seeds), args)
+        dots = _dots(jax.jit(grad).lower(*args).compile().as_text())
+        if not dots:
+            pytest.skip("this backend rewrote every product into a library call; no dot left to read")
+        assert any(map(_transposed, dots)) == want_transposed, (precision, dots)
+
+
+def test_a_pixel_encoder_in_bf16_has_the_gradients_of_autodiff_through_bf16_convolutions():
+    """The patches kernel gradient in bf16 against autodiff of lax.conv on the same bf16 inputs
+    (the reference: the same rounding of the forward pass), and both near float32. LayerNorm
+    and tanh after the convolutions amplify the rounding: 2-9% from float32 was measured over
+    three seeds, against <1% between the two bf16 formulations."""
+    k = jax.random.split(jax.random.PRNGKey(2), 2)
+    obs = jax.random.randint(k[0], (8, 20, 20, 6), 0, 256).astype(jnp.uint8)
+    encoders = {(g, p): networks.PixelEncoder(8, 2, 10, g, p) for g in ("patches", "lax") for p in ("f32", "bf16")}
+    params = encoders["lax", "f32"].init(k[1], obs)
+    grads = {name: jax.tree.leaves(jax.grad(lambda p, e=e: jnp.sum(e.apply(p, obs) ** 2))(params))
+             for name, e in encoders.items()}
+    rel = lambda a, b: [np.linalg.norm(x - y) / np.linalg.norm(x) for x, y in zip(grads[a], grads[b])]
+    assert max(rel(("lax", "bf16"), ("patches", "bf16"))) < 0.02
+    assert all(0 < e < 0.15 for e in rel(("patches", "f32"), ("patches", "bf16")))
+    with pytest.raises(ValueError, match="unknown convolution gradient"):
+        conv.conv2d(jnp.ones((1, 5, 5, 1)), jnp.ones((3, 3, 1, 1)), gradient="fft", precision="bf16")
+
+
+def test_precision_reaches_every_agents_networks_and_unknown_values_are_refused():
+    with pytest.raises(ConfigError, match=r"sac.precision.*bf16"):
+        hipjax.SACConfig(precision="fp8")
+    from hipjax import presets
+
+    env = algorithms.EnvSpec((5,), jnp.float32, 1, 500)
+    for algo in ("sac", "hipbmdp", "distral", "pearl_hipbmdp"):
+        cfg = presets.preset("cpu", env="cartpole_swingup_v0", algo=algo, **{"sac.precision": "bf16"})
+        algo_ = algorithms.make(cfg, env, (1, 2, 5, 6))
+        agent = jax.eval_shape(algo_.init, jax.random.PRNGKey(0))
+        batch = jax.eval_shape(lambda: _batch(algo_, cfg))
+        jaxpr = jax.make_jaxpr(algo_.update)(agent, batch, jax.random.PRNGKey(0), jnp.int32(0))
+        dtypes = [str(e.invars[0].aval.dtype) for e in _dot_generals(jaxpr)]
+        # Forward and backward: every product of every network reads bf16.
+        assert len(dtypes) > 10 and set(dtypes) == {"bfloat16"}, (algo, dtypes)
+
+
+def _dot_generals(jaxpr):
+    """Every dot_general equation of a (closed) jaxpr, sub-jaxprs (scan, cond, jit) included."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            yield eqn
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                if hasattr(sub, "eqns") or hasattr(getattr(sub, "jaxpr", None), "eqns"):
+                    yield from _dot_generals(sub)
+
+
+def _batch(algo, cfg):
+    from hipjax.bench.measure import random_batch
+
+    spec = jax.ShapeDtypeStruct((5,), jnp.float32)
+    batch = random_batch(jax.random.PRNGKey(0), (4, 8), spec, 1, (1, 2, 5, 6))
+    return algo.random_batch(jax.random.PRNGKey(1), batch) if algo.random_batch else batch
