@@ -82,7 +82,7 @@ def _dots(hlo: str) -> list[tuple[str, str, str, str]]:
 def _transposed(dot) -> bool:
     """A dot is plain when lhs contracts its last dim and rhs its first after the batch dims
     (our products are [.., N, K] @ [.., K, M])."""
-    lhs_batch, lhs_c, rhs_batch, rhs_c = dot
+    lhs_batch, lhs_c, _rhs_batch, rhs_c = dot
     nb = len([d for d in lhs_batch.split(",") if d])
     return lhs_c != str(nb + 1) or rhs_c != str(nb)
 
