@@ -180,6 +180,9 @@ def main(argv=None) -> int:
                          help="the convolution rows instead: the pixel encoder's forward pass and gradient under "
                               "each kernel-gradient formulation, at the config's frames and update batch (writes "
                               "conv.json/.md)")
+    bench_p.add_argument("--precision", action="store_true",
+                         help="the precision and width rows instead: products, update and program in f32 and bf16 at "
+                              "widths 256 and 1024, at the original's schedule (writes precision-<env>.json/.md)")
     bench_p.add_argument("--render_families", default=None,
                          help="comma list of families for --render (default: --env's)")
     bench_p.add_argument("--render_sizes", default="64,84", help="comma list of image sizes for --render")
@@ -259,6 +262,12 @@ def _run(args, argv, parser) -> int:
         log = (lambda _msg: None) if args.quiet else print
         if args.render:
             return _bench_render(args, config, steps, log)
+        if args.precision:
+            from hipjax.bench import precision as precision_bench
+
+            precision_bench.precision_rows(config, steps=steps, repeats=args.repeats or 3, log=log,
+                                           out_dir=args.bench_out or bench.DEFAULT_OUT)
+            return 0
         if args.conv:
             from hipjax.bench import conv as conv_bench
 

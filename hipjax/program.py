@@ -159,26 +159,29 @@ class Program:
                        reward=jnp.mean(env.reward))
         return s, metrics
 
-    def _over_seeds(self, step, seeds: SeedState):
-        """`_iteration` on every seed. One seed runs unbatched: under a size-1 vmap XLA's CPU
-        backend keeps every product a batched dot_general, measured 1.5-1.8x slower than the
-        plain dot at width 1024 (experiments/results/README.md, Speed). Same values either way
-        up to float rounding (tests/test_program.py)."""
-        if seeds.key.shape[0] == 1:
-            seed, metrics = self._iteration(step, jax.tree.map(lambda x: x[0], seeds))
-            return jax.tree.map(lambda x: x[None], (seed, metrics))
-        return jax.vmap(self._iteration, in_axes=(None, 0))(step, seeds)
+    def _vmaps_seeds(self) -> bool:
+        """One seed runs without the seed axis: under a size-1 vmap XLA's CPU backend keeps
+        every product a batched dot_general, measured slower than the plain one
+        (experiments/results/README.md, Speed). The axis is dropped for the whole scan, not per
+        loop step: slicing it off and back on inside the body cost a copy of the carry (the
+        replay) every step. Same values either way up to float rounding (tests/test_program.py)."""
+        return self.config.seeds > 1
 
     def _train_chunk(self, state: TrainState):
+        vmapped = self._vmaps_seeds()
+        iteration = jax.vmap(self._iteration, in_axes=(None, 0)) if vmapped else self._iteration
+
         def body(carry, _):
             step, seeds = carry
-            seeds, metrics = self._over_seeds(step, seeds)
+            seeds, metrics = iteration(step, seeds)
             # Outside the seed vmap, so the reset stays a branch taken only when an episode ended.
-            env = self.family.reset_ended(self.train_model, seeds.env, seed_axis=True)
+            env = self.family.reset_ended(self.train_model, seeds.env, seed_axis=vmapped)
             return (step + 1, seeds.replace(env=env)), metrics
 
-        (step, seeds), metrics = jax.lax.scan(body, (state.step, state.seeds), None,
-                                              length=self.config.chunk_steps)
+        seeds = state.seeds if vmapped else jax.tree.map(lambda x: x[0], state.seeds)
+        (step, seeds), metrics = jax.lax.scan(body, (state.step, seeds), None, length=self.config.chunk_steps)
+        if not vmapped:
+            seeds, metrics = jax.tree.map(lambda x: x[None], seeds), jax.tree.map(lambda x: x[:, None], metrics)
         masks = {"updated": metrics.pop("updated"), "actor": metrics.pop("actor_updated")}   # [K, S]
         summary, finite = {"reward": metrics.pop("reward").mean(0)}, {}
         for k, v in metrics.items():
