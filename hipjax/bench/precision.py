@@ -96,7 +96,8 @@ def precision_rows(config, *, widths=WIDTHS, steps: int | None = None, repeats: 
                 name = f"product {jnp.dtype(dtype).name} {layout}, width {width}"
                 timers[name], flops[name] = _product_timer(layout, width, rows_n, dtype, jax.random.fold_in(key, width))
         for precision in ("f32", "bf16"):
-            cfg = bench_config(config_lib.replace(base, **{"sac.hidden": (width, width), "sac.precision": precision}), k)
+            at = {"sac.hidden": (width, width), "sac.precision": precision}
+            cfg = bench_config(config_lib.replace(base, **at), k)
             log(f"  compiling the update and the program, width {width}, {precision} ...")
             program = Program(cfg, fam)
             timers[f"update {precision}, width {width}"], _ = update_timer(program, k, jax.random.fold_in(key, 1))
@@ -124,9 +125,9 @@ def precision_rows(config, *, widths=WIDTHS, steps: int | None = None, repeats: 
                           "program_over_update_s": ratio(prog, upd)})
         table[-1]["bf16_update_speedup"] = ratio(f"update f32, width {width}", f"update bf16, width {width}")
         table[-1]["bf16_program_speedup"] = ratio(f"program f32, width {width}", f"program bf16, width {width}")
-        table[-2]["unbatched_over_vmapped_speedup"] = ratio(f"program f32 seed-vmapped, width {width}",
-                                                            f"program f32, width {width}")
-        table[-2]["seed_vmapped_env_steps_per_s"] = k * members / min(samples[f"program f32 seed-vmapped, width {width}"])
+        vmapped = f"program f32 seed-vmapped, width {width}"
+        table[-2]["unbatched_over_vmapped_speedup"] = ratio(vmapped, f"program f32, width {width}")
+        table[-2]["seed_vmapped_env_steps_per_s"] = k * members / min(samples[vmapped])
     record = {"command": _command(), "commit": _commit(),
               "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
               "machine": machine_info(), "env": base.env.name, "loop_steps": k, "members": members,
@@ -161,7 +162,8 @@ def markdown(record: dict) -> str:
              "bf16 speed-up (update, program) | unbatched / size-1 vmap (program) |",
              "|---:|---|---:|---:|---:|---|---|"]
     for r in record["rows"]:
-        bf16 = f"{r['bf16_update_speedup']:.2f}x, {r['bf16_program_speedup']:.2f}x" if "bf16_update_speedup" in r else ""
+        bf16 = (f"{r['bf16_update_speedup']:.2f}x, {r['bf16_program_speedup']:.2f}x"
+                if "bf16_update_speedup" in r else "")
         vmap = (f"{r['unbatched_over_vmapped_speedup']:.2f}x ({r['seed_vmapped_env_steps_per_s']:.0f} env-steps/s "
                 "vmapped)") if "unbatched_over_vmapped_speedup" in r else ""
         lines.append(f"| {r['width']} | {r['precision']} | {r['updates_per_s']:.1f} | {r['env_steps_per_s']:.0f} | "
