@@ -130,15 +130,20 @@ def test_precision_reaches_every_agents_networks_and_unknown_values_are_refused(
     from hipjax import presets
 
     env = algorithms.EnvSpec((5,), jnp.float32, 1, 500)
-    for algo in ("sac", "hipbmdp", "distral", "pearl_hipbmdp"):
+    for algo in algorithms.ALGOS:
         cfg = presets.preset("cpu", env="cartpole_swingup_v0", algo=algo, **{"sac.precision": "bf16"})
         algo_ = algorithms.make(cfg, env, (1, 2, 5, 6))
         agent = jax.eval_shape(algo_.init, jax.random.PRNGKey(0))
         batch = jax.eval_shape(lambda: _batch(algo_, cfg))
         jaxpr = jax.make_jaxpr(algo_.update)(agent, batch, jax.random.PRNGKey(0), jnp.int32(0))
-        dtypes = [str(e.invars[0].aval.dtype) for e in _dot_generals(jaxpr)]
-        # Forward and backward: every product of every network reads bf16.
-        assert len(dtypes) > 10 and set(dtypes) == {"bfloat16"}, (algo, dtypes)
+        dots = list(_dot_generals(jaxpr))
+        # Forward and backward, every product of every network reads bf16. The gradient
+        # combiners' task weightings (GradNorm's w [T] · g [T, ...]) are optimiser state and
+        # stay float32.
+        network = [e for e in dots if e.invars[0].aval.ndim >= 2]
+        assert len(network) > 10, algo
+        assert {str(e.invars[0].aval.dtype) for e in network} == {"bfloat16"}, algo
+        assert all(e.invars[0].aval.shape == (4,) for e in dots if e not in network), algo
 
 
 def _dot_generals(jaxpr):
