@@ -19,6 +19,18 @@ import jax
 import jax.numpy as jnp
 
 PRECISIONS = ("f32", "bf16")
+BF16_UNITS = ("amx_bf16", "avx512_bf16")
+
+
+def cpu_bf16_units() -> tuple[str, ...] | None:
+    """The CPU's bf16 matrix units among BF16_UNITS (/proc/cpuinfo flags); None where unknown.
+    Without any, XLA converts bf16 operands to float32 and the products run no faster."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), None)
+    except OSError:
+        return None
+    return None if flags is None else tuple(u for u in BF16_UNITS if u in flags)
 
 
 def _plain_dot(a: jax.Array, b: jax.Array) -> jax.Array:

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 import envs
-from hipjax import checkpoint, records
+from hipjax import checkpoint, precision, records
 from hipjax import config as config_lib
 from hipjax import logging as runlog
 from hipjax.algorithms import REGISTRY
@@ -82,6 +82,10 @@ def schedule_warnings(config: Config) -> list[str]:
     if config.eval_every > config.steps:
         out.append(f"eval_every ({config.eval_every}) > steps ({config.steps}): the only evaluation is the "
                    "one at the end")
+    if config.sac.precision == "bf16" and jax.default_backend() == "cpu" and precision.cpu_bf16_units() == ():
+        out.append("sac.precision=bf16 on a CPU without bf16 matrix units (no amx_bf16 or avx512_bf16 flag): XLA "
+                   "converts every bf16 operand back to float32, so this run is slower than in f32, with bf16's "
+                   "rounding; use --sac.precision f32 here (README, Precision)")
     own = {k: v for k, v in REGISTRY[config.algo].defaults.items() if config_lib.get(config, k) != v}
     if own:
         out.append(f"{config.algo} runs with " + ", ".join(f"{k}={config_lib.get(config, k)!r}" for k in own)

@@ -164,3 +164,14 @@ def _batch(algo, cfg):
     spec = jax.ShapeDtypeStruct((5,), jnp.float32)
     batch = random_batch(jax.random.PRNGKey(0), (4, 8), spec, 1, (1, 2, 5, 6))
     return algo.random_batch(jax.random.PRNGKey(1), batch) if algo.random_batch else batch
+
+
+def test_bf16_on_a_cpu_without_bf16_units_is_warned_about(monkeypatch):
+    from hipjax import precision, trainer
+
+    config = hipjax.Config(env=hipjax.EnvConfig(name="cartpole_swingup_v0"), sac=hipjax.SACConfig(precision="bf16"))
+    monkeypatch.setattr(precision, "cpu_bf16_units", lambda: ())
+    assert any("without bf16 matrix units" in w for w in trainer.schedule_warnings(config))
+    monkeypatch.setattr(precision, "cpu_bf16_units", lambda: ("amx_bf16",))
+    assert not any("bf16" in w for w in trainer.schedule_warnings(config))
+    assert not any("bf16" in w for w in trainer.schedule_warnings(hipjax.replace(config, **{"sac.precision": "f32"})))

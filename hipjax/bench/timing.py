@@ -13,6 +13,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from hipjax import precision
+
 Timer = Callable[[], float]
 
 
@@ -63,10 +65,8 @@ def machine_info() -> dict:
     info = {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "jax": jax.__version__, "jaxlib": getattr(jaxlib, "__version__", "?"),
             "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]}
-    with contextlib.suppress(OSError), open("/proc/cpuinfo") as f:
-        flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
-        # What bf16 products can run on (sac.precision="bf16"); without either XLA converts to f32.
-        info["bf16_units"] = ", ".join(u for u in ("amx_bf16", "avx512_bf16") if u in flags) or "none"
+    units = precision.cpu_bf16_units()      # what sac.precision="bf16" can run on
+    info["bf16_units"] = "unknown" if units is None else ", ".join(units) or "none"
     with contextlib.suppress(AttributeError):
         info["cores_usable"] = len(os.sched_getaffinity(0))
     for mod in ("brax", "mujoco"):
