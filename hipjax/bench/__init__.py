@@ -34,6 +34,10 @@ a rate row reports its best call.
 - compile: chunk and evaluation compile seconds (`Program.compiled`).
 - seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed-chunk.
 
+Other row sets, each instead of these: `--render` (hipjax.bench.render), `--conv`
+(hipjax.bench.conv), `--precision` (hipjax.bench.precision: products, update and program in
+float32 and bf16 at widths 256 and 1024, at the original's schedule).
+
 No assertion on speed anywhere: targets are printed as PASS/MISS.
 """
 
