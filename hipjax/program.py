@@ -1,6 +1,7 @@
 """The compiled program: one pytree state, `train_chunk` = scan over K loop steps of
-act -> step all training members -> store -> sample and update, seeds vmapped, through the
-algorithm protocol (`hipjax.algorithms`) only; the evaluation is `hipjax.evaluate`'s.
+act -> step all training members -> store -> sample and update, seeds vmapped (one seed runs
+without the seed axis), through the algorithm protocol (`hipjax.algorithms`) only; the
+evaluation is `hipjax.evaluate`'s.
 
 The loop-step counter lives outside the seed axis: every seed is at the same step, so the
 warm-up switch and the agents' periodic actor and target steps (driven by the same counter) are
