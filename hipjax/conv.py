@@ -15,15 +15,18 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from hipjax.precision import materialised_transpose
+
 GRADIENTS = ("patches", "lax")
 _DIMENSIONS = ("NHWC", "HWIO", "NHWC")
 
 
 def _conv(x, kernel, stride: int, precision: str = "f32"):
+    out = None
     if precision == "bf16":     # bf16 inputs, float32 accumulation and output (hipjax.precision)
-        return lax.conv_general_dilated(x.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16), (stride, stride),
-                                        "VALID", dimension_numbers=_DIMENSIONS, preferred_element_type=jnp.float32)
-    return lax.conv_general_dilated(x, kernel, (stride, stride), "VALID", dimension_numbers=_DIMENSIONS)
+        x, kernel, out = x.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16), jnp.float32
+    return lax.conv_general_dilated(x, kernel, (stride, stride), "VALID", dimension_numbers=_DIMENSIONS,
+                                    preferred_element_type=out)
 
 
 def patches(x: jax.Array, size: tuple[int, int], stride: int, out: tuple[int, int]) -> jax.Array:
@@ -61,7 +64,7 @@ def _conv_patches_bwd(stride, precision, residuals, g):
     p = patches(x, (kh, kw), stride, (ho, wo)).reshape(blocks, rows // blocks, kh * kw * cin)
     g_blocks = g.reshape(blocks, rows // blocks, cout)
     if precision == "bf16":     # the transpose materialised, so the product is a plain one (hipjax.precision)
-        p_t = lax.optimization_barrier(p.astype(jnp.bfloat16).transpose(0, 2, 1))
+        p_t = materialised_transpose(p.astype(jnp.bfloat16))
         dk = lax.dot_general(p_t, g_blocks.astype(jnp.bfloat16), (((2,), (1,)), ((0,), (0,))),
                              preferred_element_type=jnp.float32).sum(0)
     else:

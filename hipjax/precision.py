@@ -39,8 +39,10 @@ def _plain_dot(a: jax.Array, b: jax.Array) -> jax.Array:
                                preferred_element_type=jnp.float32)
 
 
-def _materialised_transpose(a: jax.Array) -> jax.Array:
-    return jax.lax.optimization_barrier(a.T)
+def materialised_transpose(a: jax.Array) -> jax.Array:
+    """a with its last two axes swapped, computed as an array of its own: the barrier keeps XLA
+    from folding the transpose into the next product's dimension numbers."""
+    return jax.lax.optimization_barrier(jnp.swapaxes(a, -1, -2))
 
 
 def bf16_matmul(x: jax.Array, w: jax.Array) -> jax.Array:
@@ -65,8 +67,8 @@ def _bf16_matmul_bwd(residuals, g):
     xb, wb = residuals
     rows = xb.reshape(-1, xb.shape[-1])
     g_rows = g.reshape(-1, g.shape[-1])
-    dw = _plain_dot(_materialised_transpose(rows), g_rows)          # [K, N] @ [N, M]
-    dx = _plain_dot(g_rows, _materialised_transpose(wb))            # [N, M] @ [M, K]
+    dw = _plain_dot(materialised_transpose(rows), g_rows)          # [K, N] @ [N, M]
+    dx = _plain_dot(g_rows, materialised_transpose(wb))            # [N, M] @ [M, K]
     return dx.reshape(xb.shape), dw
 
 

@@ -31,6 +31,7 @@ from hipjax.bench.measure import bench_config, program_timer, update_batch_shape
 from hipjax.bench.render import _commit
 from hipjax.bench.report import _command, _jsonable
 from hipjax.bench.timing import interleaved, machine_info, median, timer
+from hipjax.precision import materialised_transpose
 from hipjax.program import Program
 
 ORIGINAL_SCHEDULE = {"algo": "sac", "update": "joint", "batch_size": 32, "sac.actor_update_period": 1,
@@ -69,10 +70,9 @@ def _product_timer(layout: str, width: int, rows: int, dtype, key):
 
 def _operands(layout: str, x, w, g):
     """The two operands of a layout as a plain [N, K] @ [K, M] product reads them."""
-    barrier = jax.lax.optimization_barrier
     return {"x @ w": (x, w), "x.T @ g": (x.T, g), "g @ w.T": (g, w.T),
-            "x.T @ g, transpose materialised": (barrier(x.T), g),
-            "g @ w.T, transpose materialised": (g, barrier(w.T))}[layout]
+            "x.T @ g, transpose materialised": (materialised_transpose(x), g),
+            "g @ w.T, transpose materialised": (g, materialised_transpose(w))}[layout]
 
 
 def precision_rows(config, *, widths=WIDTHS, steps: int | None = None, repeats: int = 3,
