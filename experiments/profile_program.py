@@ -87,11 +87,11 @@ def main() -> None:
     if 3 in SECTIONS:
         print("3. the program: sampled batch, fixed batch, sampling without update")
         class FixedBatch(Program):
-            def _updates(self, agent, replay, key, step):
-                return self.algo.update(agent, fixed, key, step)
+            def _updates(self, algo, agent, replay, acting, key, step):
+                return algo.update(agent, fixed, key, step)
 
         class SampleOnly(Program):
-            def _updates(self, agent, replay, key, step):
+            def _updates(self, algo, agent, replay, acting, key, step):
                 b = replay_lib.sample(replay, key, cfg.batch_size)
                 agent = jax.tree.map(lambda p: (p + 1e-9 * b.reward.mean()).astype(p.dtype), agent)
                 return agent, {"critic_loss": b.obs.mean()}

@@ -9,6 +9,7 @@ import os
 import jax
 import orbax.checkpoint as ocp
 
+from hipjax import distributed
 from hipjax.config import RESUMABLE_FIELDS, Config, ConfigError, differences
 
 
@@ -35,7 +36,7 @@ def _layout(state) -> list:
 
 
 def save(mgr: ocp.CheckpointManager, state, config: Config) -> None:
-    step = int(jax.device_get(state.step))
+    step = distributed.scalar(state.step)
     if step in mgr.all_steps():
         return
     mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_payload(state)),

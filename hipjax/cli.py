@@ -152,6 +152,17 @@ def main(argv=None) -> int:
                                    "[--FIELD VALUE ...] [--out DIR [--resume]] [--quiet]",
                              description="Train one algorithm on one family; writes a run directory (--out).")
     _add_train_args(train_p, defaults, preset)
+    hosts = train_p.add_argument_group(
+        "hosts (a multi-host run; docs/scaling.md)",
+        "every process runs the same command with its own --process_id; the runs are sharded over all hosts' "
+        "devices, process 0 writes the records, every host its checkpoint shards")
+    hosts.add_argument("--coordinator", metavar="HOST:PORT", default=None,
+                       help="process 0's address, which every process connects to (jax.distributed.initialize)")
+    hosts.add_argument("--num_processes", type=int, metavar="P", default=None, help="processes in the run")
+    hosts.add_argument("--process_id", type=int, metavar="I", default=None, help="this process's id, 0..P-1")
+    hosts.add_argument("--distributed", action="store_true",
+                       help="join a multi-host run from the cluster's environment (SLURM, Open MPI, ...: what "
+                            "jax.distributed.initialize() detects) instead of the three flags above")
     plot_p = sub.add_parser("plot", help="figures comparing run directories (PNG)", epilog=EXIT_CODES,
                             description="Learning curves per split (few-shot dashed), returns per member, and the "
                                         "model error against θ adaptation, with legends naming what the runs vary.")
@@ -234,8 +245,11 @@ def _bench_render(args, config, steps, log) -> int:
 
 def _run(args, argv, parser) -> int:
     if args.command == "train":
+        from hipjax import distributed
         from hipjax import trainer as train_lib
 
+        # Before anything touches a JAX backend (a resume's checkpoint manager does).
+        distributed.initialize(args.coordinator, args.num_processes, args.process_id, auto=args.distributed)
         config = _train_config(args, parser)
         if args.resume:
             from hipjax import checkpoint

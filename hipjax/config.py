@@ -11,6 +11,7 @@ import dataclasses
 import json
 from typing import Any
 
+from hipjax import sweep as sweep_lib
 from hipjax.algorithms import ALGOS, REGISTRY
 from hipjax.knobs import ConfigError, _in_range, _is_int, _positive, _positive_ints, _require, _validate, _widths, knob
 from hipjax.precision import PRECISIONS
@@ -21,7 +22,7 @@ JOINT_ONLY_ALGOS = tuple(name for name, entry in REGISTRY.items() if entry.joint
 UPDATE_SCHEDULES = ("per_task", "joint")
 # Fields a resumed run may change: how far it goes and how it reports (everything else would
 # make the continued run a different experiment from the one its first steps belong to).
-RESUMABLE_FIELDS = ("steps", "eval_every", "checkpoint_every", "tensorboard", "out")
+RESUMABLE_FIELDS = ("steps", "eval_every", "checkpoint_every", "tensorboard", "devices", "out")
 
 __all__ = ["ALGOS", "BaselineConfig", "ConfigError", "HiPBMDPConfig", "PEARLConfig", "knob"]
 
@@ -129,6 +130,11 @@ class Config:
     steps: int = knob(20_000, "loop steps; each steps every training member once (agent steps per member)")
     seeds: int = knob(1, "independent seeds, vmapped in the same program")
     seed: int = knob(0, "the first PRNG seed")
+    sweep: str | None = knob(None, "hyper-parameter values trained together in one compile, every value x every "
+                                   "seed: FIELD=V1,V2,... (float fields of sac, hipbmdp, baselines, pearl); several "
+                                   "fields, space-separated, sweep their grid (e.g. hipbmdp.alpha_psi=0,0.01,0.1,1)")
+    devices: int | None = knob(None, "devices the runs (seeds x sweep values) are sharded over; none: every device "
+                                     "of the run (all local ones, or all hosts' in a multi-host run)")
     batch_size: int = knob(128, "samples per training member per update")
     replay_capacity: int = knob(100_000, "replay transitions kept per training member")
     warmup_steps: int = knob(1_000, "loop steps of uniform random actions before the first update")
@@ -155,6 +161,8 @@ class Config:
                             "chunk_steps", "eval_every", "eval_episodes", "checkpoint_every"),
             ("seed", _is_int(self.seed, 0), f"must be an integer >= 0, got {self.seed!r}"),
             ("warmup_steps", _is_int(self.warmup_steps, 0), f"must be an integer >= 0, got {self.warmup_steps!r}"),
+            ("devices", self.devices is None or _is_int(self.devices),
+             f"must be an integer >= 1, got {self.devices!r}"),
         ])
         for name, value in REGISTRY[self.algo].config.items():
             # A variant fixes these fields; a different value given with it is another experiment.
@@ -191,6 +199,12 @@ class Config:
             ("checkpoint_every", self.checkpoint_every % self.chunk_steps == 0,
              f"must be a multiple of chunk_steps ({self.chunk_steps}), got {self.checkpoint_every}"),
         ])
+        sweep_lib.check(self)
+
+    @property
+    def runs(self) -> int:
+        """Trained together: every seed at every grid point of the sweep."""
+        return self.seeds * len(sweep_lib.grid(self))
 
     # -- presets and (de)serialisation ----------------------------------------------------------
     @classmethod

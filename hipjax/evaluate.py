@@ -204,7 +204,9 @@ def evaluate_seed(algo, rollouts: Rollouts, agent, key) -> dict:
     return {**out, "fewshot_returns": rollouts.returns(policy, k_adapted), **records}
 
 
-def evaluate(algo, rollouts: Rollouts, state) -> dict:
-    """Every seed of a train state, seeds vmapped; the keys depend on the loop step only."""
+def evaluate(algo_for, rollouts: Rollouts, state) -> dict:
+    """Every run of a train state, runs vmapped; the keys depend on the loop step only.
+    `algo_for(hyper)` is the algorithm of a run with its swept values (`Program.algo_for`)."""
     keys = jax.vmap(lambda k: jax.random.fold_in(k, state.step))(state.seeds.key)
-    return jax.vmap(lambda agent, key: evaluate_seed(algo, rollouts, agent, key))(state.seeds.agent, keys)
+    return jax.vmap(lambda agent, key, hyper: evaluate_seed(algo_for(hyper), rollouts, agent, key))(
+        state.seeds.agent, keys, state.seeds.hyper)

@@ -20,6 +20,8 @@ def knob(default, help: str, *, choices: tuple | None = None, factory=None):
 
 
 def _require(ok: bool, field: str, message: str) -> None:
+    if hasattr(ok, "dtype"):
+        return      # a rule on a swept run's traced value (hipjax.sweep): each concrete value was checked
     if not ok:
         raise ConfigError(f"config field {field!r}: {message}")
 
@@ -47,6 +49,9 @@ def _positive_ints(obj, *names):
 
 def _in_range(obj, name, lo, hi, *, lo_open=False, hi_open=False):
     value = getattr(obj, name)
+    if hasattr(value, "dtype"):
+        # A swept run's traced value (hipjax.sweep): every concrete value was checked before.
+        return name, True, ""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
     ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
     lo_b, hi_b = "(" if lo_open else "[", ")" if hi_open else "]"

@@ -232,8 +232,20 @@ def run_figures(run_dir: str) -> list[str]:
     nothing was evaluated)."""
     if not runlog.read(run_dir, "eval"):
         return []
-    return _figures([run_dir], *(os.path.join(run_dir, f) for f in
-                                 ("curves.png", "members.png", "model_error.png", "adaptation.png")))
+    return _figures(sweep_points(run_dir) or [run_dir], *(os.path.join(run_dir, f) for f in
+                                                          ("curves.png", "members.png", "model_error.png",
+                                                           "adaptation.png")))
+
+
+def sweep_points(run_dir: str) -> list[str]:
+    """A sweep's point directories (<run>/sweep/<field=value>, each a run directory of that
+    point's runs), in the sweep's order; [] for a run without a sweep."""
+    from hipjax import sweep
+
+    config = _config(run_dir)
+    if config is None or not config.sweep:
+        return []
+    return [os.path.join(run_dir, "sweep", sweep.label(p).replace(" ", "_")) for p in sweep.grid(config)]
 
 
 def default_out(run_dirs: list[str]) -> str:

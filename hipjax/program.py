@@ -1,7 +1,11 @@
 """The compiled program: one pytree state, `train_chunk` = scan over K loop steps of
-act -> step all training members -> store -> sample and update, seeds vmapped (one seed runs
-without the seed axis), through the algorithm protocol (`hipjax.algorithms`) only; the
+act -> step all training members -> store -> sample and update, runs vmapped (one run per device
+goes without the axis), through the algorithm protocol (`hipjax.algorithms`) only; the
 evaluation is `hipjax.evaluate`'s.
+
+A run is one seed at one point of the sweep (`hipjax.sweep`): the runs axis is seeds × sweep
+points, each run's swept values are leaves of its state, and over several devices the axis is
+sharded (`hipjax.distributed`), each device running its own runs.
 
 The loop-step counter lives outside the seed axis: every seed is at the same step, so the
 warm-up switch and the agents' periodic actor and target steps (driven by the same counter) are
@@ -20,7 +24,7 @@ import jax.numpy as jnp
 from flax import struct
 
 import envs
-from hipjax import algorithms
+from hipjax import algorithms, distributed, sweep
 from hipjax import evaluate as evaluate_lib
 from hipjax import replay as replay_lib
 from hipjax.config import Config
@@ -37,12 +41,16 @@ class SeedState:
     episode_return: jax.Array  # [T] return of the running episode
     last_return: jax.Array     # [T] return of the last finished episode (NaN before the first)
     acting: Any = ()           # the algorithm's per-member acting state (`init_acting`, `observe`)
+    hyper: Any = None          # {swept field: float32 []} of this run; None without a sweep
 
 
 @struct.dataclass
 class TrainState:
-    step: jax.Array            # int32 scalar: loop steps done, shared by all seeds
-    seeds: SeedState           # leaves [S, ...]
+    step: jax.Array            # int32 scalar: loop steps done, shared by all runs
+    seeds: SeedState           # leaves [R, ...], R = runs (seeds x sweep points)
+
+
+STATE_SPEC = TrainState(step=distributed.REPLICATED, seeds=distributed.RUNS)
 
 
 def _tree_all_finite(tree) -> jax.Array:
@@ -58,20 +66,53 @@ class Program:
         self.config = config
         self.family = family
         self.train_members = tuple(config.env.train_members or family.split["train"])
-        self.algo = algorithms.make(config, algorithms.EnvSpec.of(family), self.train_members)
+        self.spec = algorithms.EnvSpec.of(family)
+        self.algo = algorithms.make(config, self.spec, self.train_members)
+        self.runs = config.runs
+        self.mesh = distributed.make_mesh(config, self.runs)
+        self.devices = 1 if self.mesh is None else self.mesh.size
+        self.local_runs = self.runs // self.devices
         self.train_model, _ = family.members_model(self.train_members)
         self.rollouts = evaluate_lib.Rollouts(family, config.eval_episodes)
-        self.train_chunk = jax.jit(self._train_chunk, donate_argnums=0)
-        self.evaluate = jax.jit(self._evaluate)
-        self.init = jax.jit(self._init)
+        self.train_chunk = self._per_device(self._train_chunk, STATE_SPEC, (STATE_SPEC, distributed.RUNS),
+                                            donate=True)
+        self.evaluate = self._per_device(self._evaluate, STATE_SPEC, distributed.RUNS)
+        self._init_jit = self._per_device(self._init, distributed.REPLICATED, STATE_SPEC)
         self._compiled = None
+
+    def _per_device(self, fn, in_spec, out_spec, donate: bool = False):
+        """`fn` jitted; over a mesh, run by every device on its own runs (the runs axis of its
+        inputs and outputs split over the devices, the rest replicated)."""
+        if self.mesh is not None:
+            fn = jax.shard_map(fn, mesh=self.mesh, in_specs=(in_spec,), out_specs=out_spec, check_vma=False)
+        return jax.jit(fn, donate_argnums=0 if donate else ())
+
+    def init(self, key: jax.Array) -> TrainState:
+        """Every run's state from one PRNG key (placed on the mesh when there is one)."""
+        with sweep.refusing_structural(self.config):
+            return self._init_jit(distributed.replicated(self.mesh, jax.device_get(key)))
+
+    def abstract_init(self, key: jax.Array) -> TrainState:
+        """The shapes, dtypes and (over a mesh) shardings of `init(key)`, allocating nothing."""
+        with sweep.refusing_structural(self.config):
+            return jax.eval_shape(self._init_jit, key)
+
+    def algo_for(self, hyper) -> algorithms.Algorithm:
+        """The algorithm of one run: built from the config with that run's swept values."""
+        if not hyper:
+            return self.algo
+        return algorithms.make(sweep.with_values(self.config, hyper), self.spec, self.train_members)
+
+    def step_of(self, state: TrainState) -> int:
+        return distributed.scalar(state.step)
 
     def compiled(self, state: TrainState, phase=None):
         """(chunk, evaluate, compile seconds), compiled ahead of time once per Program.
         `phase(text)`, a context manager, frames each compile (the trainer's progress lines)."""
         if self._compiled is None:
             phase = phase or (lambda text: contextlib.nullcontext())
-            with phase(f"compiling the training chunk ({self.config.chunk_steps} loop steps)"):
+            with phase(f"compiling the training chunk ({self.config.chunk_steps} loop steps)"), \
+                    sweep.refusing_structural(self.config):
                 t0 = time.perf_counter()
                 chunk = self.train_chunk.lower(state).compile()
             with phase("compiling the evaluation"):
@@ -82,12 +123,12 @@ class Program:
         return self._compiled
 
     # -- state --------------------------------------------------------------------------------
-    def _init_seed(self, key: jax.Array) -> SeedState:
-        cfg, fam = self.config, self.family
+    def _init_seed(self, key: jax.Array, hyper) -> SeedState:
+        cfg, fam, algo = self.config, self.family, self.algo_for(hyper)
         k_env, k_agent, key = jax.random.split(key, 3)
         t = len(self.train_members)
         env = fam.reset_members(self.train_model, k_env, self.train_members)
-        agent = self.algo.init(k_agent)
+        agent = algo.init(k_agent)
         return SeedState(
             env=env, agent=agent,
             replay=replay_lib.init(t, cfg.replay_capacity, fam.obs_spec, fam.action_size,
@@ -95,26 +136,34 @@ class Program:
             key=key,
             episode_return=jnp.zeros((t,), jnp.float32),
             last_return=jnp.full((t,), jnp.nan, jnp.float32),
-            acting=self.algo.init_acting(agent, env.member, jax.random.fold_in(k_agent, 1)),
+            acting=algo.init_acting(agent, env.member, jax.random.fold_in(k_agent, 1)),
+            hyper=hyper or None,
         )
 
     def _init(self, key: jax.Array) -> TrainState:
-        keys = jax.random.split(key, self.config.seeds)
-        return TrainState(step=jnp.zeros((), jnp.int32), seeds=jax.vmap(self._init_seed)(keys))
+        """Seed s of every sweep point starts from the key of seed s of a run without the sweep."""
+        points = len(sweep.grid(self.config))
+        keys = jnp.tile(jax.random.split(key, self.config.seeds), (points, 1))
+        hyper = {name: jnp.asarray(v) for name, v in sweep.hyper_table(self.config).items()}
+        if self.mesh is not None:      # this device's runs
+            first = jax.lax.axis_index(distributed.AXIS) * self.local_runs
+            keys, hyper = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, first, self.local_runs),
+                                       (keys, hyper))
+        return TrainState(step=jnp.zeros((), jnp.int32), seeds=jax.vmap(self._init_seed)(keys, hyper))
 
-    # -- one loop step of one seed ------------------------------------------------------------
-    def _updates(self, agent, replay, acting, key, step):
+    # -- one loop step of one run -------------------------------------------------------------
+    def _updates(self, algo, agent, replay, acting, key, step):
         cfg = self.config
 
         def one_update(agent, key):
             k_sample, k_update = jax.random.split(key)
-            batch = self.algo.sample(replay, k_sample, cfg.batch_size, acting)
+            batch = algo.sample(replay, k_sample, cfg.batch_size, acting)
             if cfg.update == "joint":
-                return self.algo.update(agent, batch, k_update, step)
+                return algo.update(agent, batch, k_update, step)
             # Algorithm 1: one update per training member, each on that member's data, all at
             # this loop step (the original's update(replay, L, step) reads the loop step).
             keys = jax.random.split(k_update, batch.reward.shape[0])
-            per_task = lambda agent, xs: self.algo.update(
+            per_task = lambda agent, xs: algo.update(
                 agent, jax.tree.map(lambda x: x[None], xs[0]), xs[1], step)
             agent, metrics = jax.lax.scan(per_task, agent, (batch, keys))
             return agent, jax.tree.map(jnp.mean, metrics)
@@ -123,10 +172,10 @@ class Program:
         return agent, jax.tree.map(jnp.mean, metrics)
 
     def _iteration(self, step, s: SeedState):
-        cfg, fam = self.config, self.family
+        cfg, fam, algo = self.config, self.family, self.algo_for(s.hyper)
         key, k_act, k_random, k_update = jax.random.split(s.key, 4)
         obs = s.env.obs
-        policy_action = self.algo.act(s.agent, obs, s.env.member, k_act, False, s.acting)
+        policy_action = algo.act(s.agent, obs, s.env.member, k_act, False, s.acting)
         random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
         action = jnp.where(step < cfg.warmup_steps, random_action, policy_action)
         env = fam.step_members(self.train_model, s.env, action, auto_reset=False)   # reset: _train_chunk
@@ -137,7 +186,7 @@ class Program:
         replay = replay_lib.add(s.replay, transition, episode_step=s.env.t)
 
         updating = step >= cfg.warmup_steps
-        updates = lambda agent, key: self._updates(agent, replay, s.acting, key, step)
+        updates = lambda agent, key: self._updates(algo, agent, replay, s.acting, key, step)
         regular = lambda agent, key: cond_or_zero_metrics(updating, updates, agent, key)
         if cfg.warmup_burst and cfg.warmup_steps > 0:
             # The original's: when warm-up ends, warmup_steps updates at once (all at this loop step).
@@ -154,19 +203,19 @@ class Program:
         s = SeedState(env=env, agent=agent, replay=replay, key=key,
                       episode_return=jnp.where(done, 0.0, episode_return),
                       last_return=jnp.where(done, episode_return, s.last_return),
-                      acting=self.algo.observe(agent, s.acting, transition))
+                      acting=algo.observe(agent, s.acting, transition), hyper=s.hyper)
         actor_step = updating & periodic(step, cfg.sac.actor_update_period)
         metrics = dict(metrics, updated=updating.astype(jnp.float32), actor_updated=actor_step.astype(jnp.float32),
                        reward=jnp.mean(env.reward))
         return s, metrics
 
     def _vmaps_seeds(self) -> bool:
-        """One seed runs without the seed axis: under a size-1 vmap XLA's CPU backend keeps
-        every product a batched dot_general, measured slower than the plain one
+        """One run (per device) goes without the runs axis: under a size-1 vmap XLA's CPU
+        backend keeps every product a batched dot_general, measured slower than the plain one
         (experiments/results/README.md, Speed). The axis is dropped for the whole scan, not per
         loop step: slicing it off and back on inside the body cost a copy of the carry (the
         replay) every step. Same values either way up to float rounding (tests/test_program.py)."""
-        return self.config.seeds > 1
+        return self.local_runs > 1
 
     def _train_chunk(self, state: TrainState):
         vmapped = self._vmaps_seeds()
@@ -203,4 +252,4 @@ class Program:
     def _evaluate(self, state: TrainState) -> dict:
         """Per seed: deterministic-policy return per member [S, 8] (zero-shot θ for held-out
         members); with the algorithm's `adapt` hook also the adapted returns and its records."""
-        return evaluate_lib.evaluate(self.algo, self.rollouts, state)
+        return evaluate_lib.evaluate(self.algo_for, self.rollouts, state)

@@ -4,6 +4,7 @@ counts and the closing summary (shared by the trainer, the plots and `hipjax.tra
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import numpy as np
@@ -63,6 +64,25 @@ def evaluation_record(step: int, out: dict, split: dict) -> dict:
     return ev
 
 
+def runs_of(tree, runs: slice):
+    """Every leaf's rows of some runs (the leading axis): one sweep point's."""
+    return jax.tree.map(lambda x: np.asarray(x)[runs], tree)
+
+
+def chunk_record(step: int, summary: dict, speed: dict, evaluation: dict | None = None) -> dict:
+    """One chunk's metrics record from the chunk's summary (leaves [runs, ...]): each metric's
+    mean over runs and its value per run ("per_seed"), the mean return of the episodes that
+    ended, and the evaluation's split means when the chunk ended with one."""
+    scalars = {k: v for k, v in summary.items() if k not in ("finite", "finite_by_part", "last_return")}
+    ended = np.isfinite(summary["last_return"]).any()
+    record = {"step": step, **speed, **{k: np.mean(v) for k, v in scalars.items()},
+              "last_return": np.nanmean(summary["last_return"], axis=0) if ended else None,
+              "per_seed": {k: np.asarray(v).tolist() for k, v in scalars.items()}}
+    if evaluation is not None:
+        record["eval"] = evaluation
+    return record
+
+
 def first_passing(evaluations: list[dict], split: str, threshold: float, seed: int | None = None) -> int | None:
     """The loop step of the first evaluation whose few-shot return on `split` (mean over seeds,
     or of one `seed`) is at least `threshold`; None if none is."""
@@ -82,12 +102,29 @@ def parameter_count(agent) -> dict:
         if dataclasses.is_dataclass(node):
             for f in dataclasses.fields(node):
                 if f.name.endswith("params") and not f.name.startswith("target"):
-                    parts[prefix + f.name] = int(sum(np.size(x) for x in jax.tree.leaves(getattr(node, f.name))))
+                    leaves = jax.tree.leaves(getattr(node, f.name))
+                    parts[prefix + f.name] = int(sum(math.prod(x.shape) for x in leaves))
                 elif dataclasses.is_dataclass(getattr(node, f.name)):
                     walk(getattr(node, f.name), f"{prefix}{f.name}.")
 
     walk(agent, "")
     return {"total": sum(parts.values()), "by_part": {k: v for k, v in parts.items() if v}}
+
+
+def sweep_table(config, evaluation: dict) -> list[str]:
+    """One line per sweep point: each split's mean ± standard error over that point's seeds (the
+    rows of the point's runs in `evaluation`; each point's own records are in <run>/sweep/)."""
+    from hipjax import sweep
+
+    returns = np.asarray(evaluation["returns"])
+    split = {k: tuple(v) for k, v in evaluation["members_by_split"].items()}
+    lines = []
+    for index, point in enumerate(sweep.grid(config)):
+        cells = split_returns(returns[sweep.runs_of_point(config, index)], split)
+        lines.append(f"  {sweep.label(point):<32} " + "  ".join(
+            f"{name} {v['mean']:.1f}" + (f" ± {v['stderr']:.1f}" if config.seeds >= 2 else "")
+            for name, v in cells.items()))
+    return lines
 
 
 def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: dict, chunks: int,
@@ -96,13 +133,20 @@ def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: 
     more seeds; few-shot beside zero-shot where the agent has it), per member, the speed, and
     what a resume changed."""
     cfg = config
-    lines = [f"hipjax: {cfg.algo} on {cfg.env.name}, {cfg.steps} loop steps x {cfg.seeds} seed(s), "
-             f"{parameters['total']:,} parameters"]
+    lines = [f"hipjax: {cfg.algo} on {cfg.env.name}, {cfg.steps} loop steps x {cfg.seeds} seed(s)"
+             + (f" x {cfg.runs // cfg.seeds} sweep points ({cfg.sweep})" if cfg.sweep else "")
+             + f", {parameters['total']:,} parameters"]
     if changes:
         lines.append(f"resumed at loop step {timings.get('resumed_at', '?')}, changing "
                      + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items())
                      + " (recorded in resumes.jsonl; config.json keeps the start's)")
-    if evaluations:
+    if evaluations and cfg.sweep:
+        # Means over all runs would mix the swept values: each point's own, and its records' place.
+        lines.append(f"evaluation at loop step {evaluations[-1]['step']} ({cfg.eval_episodes} episode(s) per "
+                     "member; mean" + (" ± standard error over seeds" if cfg.seeds >= 2 else " of the one seed")
+                     + f"; each point's records in {run_dir}/sweep/):")
+        lines += sweep_table(cfg, evaluations[-1])
+    elif evaluations:
         last = evaluations[-1]
         spread = cfg.seeds >= 2
         few = last.get("fewshot")
@@ -130,9 +174,13 @@ def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: 
                 for name, step in passed.items()))
     if "state_bytes" in timings:
         mib = lambda b: f"{b / 2**20:,.1f} MiB"
-        lines.append(f"memory: train state {mib(timings['state_bytes'])}, of it the replay "
-                     f"{mib(timings['replay_bytes'])} ({mib(timings['replay_bytes_per_member'])} per member and seed "
-                     f"at replay_capacity {cfg.replay_capacity})")
+        devices = timings.get("devices", 1)
+        share = timings["replay_bytes"] / max(timings["state_bytes"], 1)
+        lines.append(f"memory: train state {mib(timings['state_bytes'])}"
+                     + (f" ({mib(timings['state_bytes_per_device'])} per device on {devices})" if devices > 1 else "")
+                     + f", of it the replay {mib(timings['replay_bytes'])} ({share:.0%}; "
+                     f"{mib(timings['replay_bytes_per_member'])} per member and run at replay_capacity "
+                     f"{cfg.replay_capacity})")
     if timings.get("train_s"):
         sps = chunks * cfg.chunk_steps / timings["train_s"]
         lines.append(f"speed: {sps:.0f} loop steps/s = {sps * timings['train_members']:.0f} env-steps/s "

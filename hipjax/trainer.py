@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 import envs
-from hipjax import checkpoint, precision, records
+from hipjax import checkpoint, distributed, precision, records, sweep
 from hipjax import config as config_lib
 from hipjax import logging as runlog
 from hipjax.algorithms import REGISTRY
@@ -164,28 +164,70 @@ def _phase(log: Callable[[str], None], text: str, timings: dict | None = None, k
 
 
 def memory_check(program: Program, key, available: int | None = None) -> dict:
-    """Bytes of the train state and of its replay, refused before any allocation when the state
-    cannot fit the device (`available` bytes; default: the accelerator's limit, or the host's
-    available memory)."""
-    abstract = jax.eval_shape(program.init, key)
+    """Bytes of the train state and of its replay, in all and per device, refused before any
+    allocation when a device's runs cannot fit it (`available` bytes per device; default: the
+    accelerator's limit, or the host's available memory shared by its CPU devices). The refusal
+    says how many runs per device would fit."""
+    cfg, devices = program.config, program.devices
+    abstract = program.abstract_init(key)
     need = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract))
     replay = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(abstract.seeds.replay))
-    have = available or (jax.devices()[0].memory_stats() or {}).get("bytes_limit") or _available_host_memory()
+    per_device, per_run = need / devices, need / program.runs
+    if available is None:
+        device = jax.local_devices()[0]
+        available = (device.memory_stats() or {}).get("bytes_limit")
+        if available is None and (host := _available_host_memory()) is not None:
+            available = host // jax.local_device_count()
     # The chunk donates its input, but its evaluation and checkpoint copies need room too.
-    if have is not None and need > 0.8 * have:
-        cfg = program.config
+    if available is not None and per_device > 0.8 * available:
+        budget = 0.8 * available
         # The replay grows linearly with its capacity; the rest of the state does not.
-        fits = int(cfg.replay_capacity * (0.8 * have - (need - replay)) / replay)
+        fits = int(cfg.replay_capacity * (budget - (per_device - replay / devices)) / (replay / devices))
         lower = (f"lower --replay_capacity to at most {fits}" if fits >= cfg.batch_size else "lower --replay_capacity")
+        runs_fit = int(budget // per_run)
+        what = f"{cfg.seeds} seeds" + (f" x {program.runs // cfg.seeds} sweep points" if cfg.sweep else "")
         raise ConfigError(
-            f"the train state needs {need / 2**30:.1f} GiB ({replay / 2**30:.1f} GiB of it the replay: "
-            f"replay_capacity {cfg.replay_capacity} x {len(program.train_members)} members x {cfg.seeds} seeds), "
-            f"more than 80% of the {have / 2**30:.1f} GiB available; {lower}, or --seeds"
-            + (", or --env.image_size" if program.family.obs != "state" else ""))
+            f"the train state needs {per_device / 2**30:.1f} GiB per device ({replay / devices / 2**30:.1f} GiB of it "
+            f"the replay: replay_capacity {cfg.replay_capacity} x {len(program.train_members)} members x "
+            f"{program.local_runs} run(s); {program.runs} runs = {what} over {devices} device(s)), more than 80% of "
+            f"the {available / 2**30:.1f} GiB available per device; "
+            + (f"{runs_fit} run(s) per device would fit: lower --seeds or the sweep's values, or use more --devices; "
+               if runs_fit >= 1 else "not even one run fits a device; ")
+            + f"or {lower}" + (", or --env.image_size" if program.family.obs != "state" else ""))
     stored = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves((abstract.seeds.replay.data,
                                                                        abstract.seeds.replay.frames)))
-    per_member = stored // (program.config.seeds * len(program.train_members))
-    return {"state_bytes": int(need), "replay_bytes": int(replay), "replay_bytes_per_member": int(per_member)}
+    per_member = stored // (program.runs * len(program.train_members))
+    return {"state_bytes": int(need), "state_bytes_per_device": int(per_device), "replay_bytes": int(replay),
+            "replay_bytes_per_member": int(per_member), "devices": devices, "runs": program.runs}
+
+
+class _Records:
+    """The run's metrics and evaluations, written by process 0 only: in the run directory for every
+    run, and for a sweep also each point's own runs in its point directory."""
+
+    def __init__(self, run_dir: str, point_dirs: list[str], config: Config, writer: bool):
+        self.writer, self.config = writer, config
+        self.main = runlog.RunLog(run_dir, config.tensorboard) if writer else None
+        self.points = [runlog.RunLog(d) for d in point_dirs] if writer else []
+        self.last_eval = {}
+
+    def write(self, kind: str, record: dict, of_point: Callable[[int, slice], dict]) -> None:
+        """`record` of every run; `of_point(index, runs)` the same record of one point's runs."""
+        if not self.writer:
+            return
+        self.main.write(kind, record)
+        for index, log in enumerate(self.points):
+            point = of_point(index, sweep.runs_of_point(self.config, index))
+            if kind == "eval":
+                self.last_eval[index] = {k: v["mean"] for k, v in point["split"].items()}
+            log.write(kind, point)
+
+
+def _runs_named(config: Config, runs) -> str:
+    if not config.sweep:
+        return f"seeds {list(map(int, runs))}"
+    points = sweep.grid(config)
+    return "runs " + ", ".join(f"seed {r % config.seeds} at {sweep.label(points[r // config.seeds])}" for r in runs)
 
 
 def _available_host_memory() -> int | None:
@@ -209,6 +251,8 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     run_dir = config.out or default_run_dir(config)
     config = dataclasses.replace(config, out=run_dir)
     check_run_dir(run_dir, resume)
+    distributed.barrier("hipjax: run directory checked")    # by every process, before process 0 writes there
+    writer = distributed.is_writer()
     changes = {}
     if resume:
         saved = checkpoint.saved_config(checkpoint.manager(run_dir))
@@ -218,14 +262,16 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
         print(f"warning: {warning}", file=sys.stderr)
     if program is not None:
         checkpoint.check_compatible(program.config, config)
-    log = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
+    log = (lambda text: print(text, file=sys.stderr, flush=True)) if progress and writer else (lambda text: None)
 
     timings = {}
     key = jax.random.PRNGKey(config.seed)
     if program is None:
         with _phase(log, f"building {config.env.name} (8 members, {config.env.fidelity} physics)", timings, "build_s"):
             program = build(config)
-    with _phase(log, f"initialising {config.seeds} seed(s)", timings, "init_s"):
+    runs = f"{config.seeds} seed(s)" + (f" x {config.runs // config.seeds} sweep points" if config.sweep else "")
+    where = f" on {program.devices} devices" if program.devices > 1 else ""
+    with _phase(log, f"initialising {runs}{where}", timings, "init_s"):
         timings.update(memory_check(program, key))
         state = program.init(key)
         jax.block_until_ready(state)
@@ -235,23 +281,38 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     chunk, evaluate, compile_times = program.compiled(state, phase=lambda text: _phase(log, text))
     timings.update(compile_times)
 
-    os.makedirs(run_dir, exist_ok=True)
+    if writer:
+        os.makedirs(run_dir, exist_ok=True)
+    distributed.barrier("hipjax: run directory made")
     mgr = mgr or checkpoint.manager(run_dir)
-    parameters = records.parameter_count(jax.tree.map(lambda x: x[0], state.seeds.agent))
-    with open(os.path.join(run_dir, "parameters.json"), "w") as f:
-        json.dump(parameters, f, indent=2)
-    step = int(jax.device_get(state.step))
-    if resume:
+    parameters = records.parameter_count(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype),
+                                                      state.seeds.agent))
+    step = program.step_of(state)
+    points = sweep.grid(config)
+    point_dirs = [os.path.join(run_dir, "sweep", sweep.label(p).replace(" ", "_")) for p in points] if config.sweep \
+        else []
+    if writer:
+        with open(os.path.join(run_dir, "parameters.json"), "w") as f:
+            json.dump(parameters, f, indent=2)
+        if resume:
+            timings["resumed_at"] = step
+            runlog.RunLog(run_dir).write("resumes", {"step": step, "time": datetime.datetime.now().isoformat(
+                timespec="seconds"), "changes": {k: list(v) for k, v in changes.items()}})
+        else:
+            with open(os.path.join(run_dir, "config.json"), "w") as f:
+                f.write(config.to_json())
+            # Each sweep point's records as a run directory of its own (config, metrics, evaluations),
+            # so the plots and the comparisons group by the swept value.
+            for point_dir, point_config in zip(point_dirs, sweep.point_configs(config)):
+                os.makedirs(point_dir, exist_ok=True)
+                with open(os.path.join(point_dir, "config.json"), "w") as f:
+                    f.write(dataclasses.replace(point_config, out=point_dir).to_json())
+    elif resume:
         timings["resumed_at"] = step
-        runlog.RunLog(run_dir).write("resumes", {"step": step, "time": datetime.datetime.now().isoformat(
-            timespec="seconds"), "changes": {k: list(v) for k, v in changes.items()}})
-    else:
-        with open(os.path.join(run_dir, "config.json"), "w") as f:
-            f.write(config.to_json())
 
     split = records.evaluation_split(program.family.values, program.train_members)
     timings["train_members"] = len(program.train_members)
-    log_file = runlog.RunLog(run_dir, config.tensorboard)
+    log_file = _Records(run_dir, point_dirs, config, writer)
     transitions_per_step = len(program.train_members)
     bar = runlog.Progress(config.steps, step, transitions_per_step) if progress else None
     metrics_log, evals = [], []
@@ -262,32 +323,32 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
         while step < config.steps:
             t0 = time.perf_counter()
             state, summary = chunk(state)
-            summary = jax.device_get(summary)
+            summary = distributed.fetch(summary)
             train_time += time.perf_counter() - t0
-            step = int(jax.device_get(state.step))
+            step = program.step_of(state)
             if not np.all(summary["finite"]):
                 bad = [k for k, ok in summary["finite_by_part"].items() if not np.all(ok)]
                 raise TrainingDiverged(
                     f"training diverged before loop step {step}: non-finite values in "
-                    f"{', '.join(bad)} (seeds {np.flatnonzero(~summary['finite']).tolist()}). "
+                    f"{', '.join(bad)} ({_runs_named(config, np.flatnonzero(~summary['finite']))}). "
                     f"The last good checkpoint in {run_dir}/checkpoints is kept; lower the learning rates "
                     "or check the rewards, then resume or restart.")
-            scalars = {k: v for k, v in summary.items() if k not in ("finite", "finite_by_part", "last_return")}
             seconds = max(time.perf_counter() - t0, 1e-9)
-            ended = np.isfinite(summary["last_return"]).any()
-            record = {"step": step, "env_steps": step * transitions_per_step,
-                      "env_steps_per_s": config.chunk_steps * transitions_per_step / seconds,
-                      **{k: np.mean(v) for k, v in scalars.items()},
-                      "last_return": np.nanmean(summary["last_return"], axis=0) if ended else None,
-                      "per_seed": {k: np.asarray(v).tolist() for k, v in scalars.items()}}
-            if step % config.eval_every == 0 or step == config.steps:
+            speed = {"env_steps": step * transitions_per_step,
+                     "env_steps_per_s": config.chunk_steps * transitions_per_step / seconds}
+            record = records.chunk_record(step, summary, speed)
+            evaluated = step % config.eval_every == 0 or step == config.steps
+            if evaluated:
                 t0 = time.perf_counter()
-                ev = records.evaluation_record(step, jax.device_get(evaluate(state)), split)
+                out = distributed.fetch(evaluate(state))
                 eval_time += time.perf_counter() - t0
-                log_file.write("eval", ev)
+                ev = records.evaluation_record(step, out, split)
+                log_file.write("eval", ev, lambda _, runs: records.evaluation_record(
+                    step, records.runs_of(out, runs), split))
                 evals.append(ev)
                 record["eval"] = {k: v["mean"] for k, v in ev["split"].items()}
-            log_file.write("metrics", record)
+            log_file.write("metrics", record, lambda index, runs: records.chunk_record(
+                step, records.runs_of(summary, runs), speed, log_file.last_eval.get(index) if evaluated else None))
             metrics_log.append(record)
             if step % config.checkpoint_every == 0 or step == config.steps:
                 checkpoint.save(mgr, state, config)
@@ -312,18 +373,19 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
         if bar is not None:
             bar.close()
     timings.update(train_s=train_time, eval_s=eval_time)
-    with open(os.path.join(run_dir, "timings.json"), "w") as f:
-        json.dump(timings, f, indent=2)
     text = records.summary_text(config, parameters=parameters, evaluations=evals, timings=timings,
                                 chunks=len(metrics_log), run_dir=run_dir, changes=changes)
-    with open(os.path.join(run_dir, "summary.txt"), "w") as f:
-        f.write(text + "\n")
-    from hipjax import plot
+    if writer:
+        with open(os.path.join(run_dir, "timings.json"), "w") as f:
+            json.dump(timings, f, indent=2)
+        with open(os.path.join(run_dir, "summary.txt"), "w") as f:
+            f.write(text + "\n")
+        from hipjax import plot
 
-    try:
-        plot.run_figures(run_dir)
-    except Exception as err:
-        print(f"warning: the run is saved, but its figures could not be drawn ({type(err).__name__}: {err}); "
-              f"retry with `python -m hipjax plot {run_dir}`", file=sys.stderr)
+        try:
+            plot.run_figures(run_dir)
+        except Exception as err:
+            print(f"warning: the run is saved, but its figures could not be drawn ({type(err).__name__}: {err}); "
+                  f"retry with `python -m hipjax plot {run_dir}`", file=sys.stderr)
     return Result(config=config, run_dir=run_dir, state=state, metrics=metrics_log, evaluations=evals,
                   timings=timings, parameters=parameters, summary=text, changes=changes)

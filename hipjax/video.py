@@ -44,7 +44,7 @@ def _restore_agents(run_dir: str):
     mgr = checkpoint.manager(run_dir)
     config = checkpoint.saved_config(mgr)
     program = trainer.build(config)
-    abstract = jax.eval_shape(program.init, jax.random.PRNGKey(config.seed))
+    abstract = program.abstract_init(jax.random.PRNGKey(config.seed))
     state = checkpoint.restore(mgr, abstract, config)
     # Zero-size leaves are not stored; they come back as shapes.
     state = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x, state)

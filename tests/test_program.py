@@ -204,7 +204,8 @@ def test_per_task_updates_see_one_member_each_and_train_the_actor_on_each():
         replay = replay_lib.add(replay, _transition(3, float(i), member).replace(
             obs=jnp.zeros((3, program.family.obs_size)), next_obs=jnp.zeros((3, program.family.obs_size)),
             action=jnp.zeros((3, 1))))
-    updates = lambda agent, replay, step: program._updates(agent, replay, seed.acting, jax.random.PRNGKey(1), step)
+    updates = lambda agent, replay, step: program._updates(program.algo, agent, replay, seed.acting,
+                                                           jax.random.PRNGKey(1), step)
     metrics = jax.jit(updates)(seed.agent, replay, jnp.int32(0))[1]      # loop step 0 is an actor step
     # Means over the three per-member updates: each saw B rows of one member, every member once.
     assert float(metrics["one_member"]) == 1.0 and float(metrics["rows"]) == TINY.batch_size
@@ -365,7 +366,7 @@ def test_start_up_failures_are_usage_errors_that_leave_no_run_directory(program,
     assert memory["state_bytes"] == need
     # Per member and seed: capacity × (2 observations of 5 floats, 1 action, 4 scalars) × 4 bytes.
     assert memory["replay_bytes_per_member"] == TINY.replay_capacity * (2 * 5 + 1 + 4) * 4
-    with pytest.raises(ConfigError, match=r"replay_capacity 32 x 3 members x 2 seeds.*lower --replay_capacity"):
+    with pytest.raises(ConfigError, match=r"replay_capacity 32 x 3 members x 2 run.*lower --replay_capacity"):
         train_lib.memory_check(program, key, available=need)
     # Ctrl-C while compiling says so, and that nothing was written.
     with pytest.raises(KeyboardInterrupt), train_lib._phase(print, "compiling the training chunk"):

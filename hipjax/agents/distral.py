@@ -46,7 +46,7 @@ import optax
 from flax import struct
 
 import envs
-from hipjax import losses
+from hipjax import losses, sweep
 from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import Config
@@ -64,7 +64,7 @@ DISTRAL_ALPHA_DEFAULT = 0.01
 
 def distral_alpha(config: Config) -> float:
     if config.baselines.distral_alpha is not None:
-        return float(config.baselines.distral_alpha)
+        return sweep.number(config.baselines.distral_alpha)
     return family_value(DISTRAL_ALPHA, config.env.name, DISTRAL_ALPHA_DEFAULT)
 
 

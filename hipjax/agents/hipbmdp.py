@@ -22,7 +22,7 @@ import optax
 from flax import struct
 
 import envs
-from hipjax import algorithms, evaluate, losses
+from hipjax import algorithms, evaluate, losses, sweep
 from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import Config, ConfigError
@@ -44,7 +44,7 @@ def alpha_psi(config: Config) -> float:
     the family's."""
     config = algorithms.resolved(config)
     if config.hipbmdp.alpha_psi is not None:
-        return float(config.hipbmdp.alpha_psi)
+        return sweep.number(config.hipbmdp.alpha_psi)
     return family_value(ALPHA_PSI, config.env.name, ALPHA_PSI_DEFAULT)
 
 
@@ -79,7 +79,7 @@ class HiPBMDP:
         self.task_encoder = h.task_encoder
         self.theta_dim = h.theta_dim if self.task_encoder else 0
         self.alpha_psi = alpha_psi(config) if self.task_encoder else 0.0
-        if self.alpha_psi > 0 and len(self.train_members) < 2:
+        if len(self.train_members) < 2 and self.alpha_psi > 0:
             raise ConfigError(f"{config.algo}: the task-bisimulation loss pairs two different training "
                              f"members, but env.train_members has {len(self.train_members)}; train on "
                              "at least two members or use hipbmdp_nobisim")

@@ -26,7 +26,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from hipjax import algorithms, losses
+from hipjax import algorithms, losses, sweep
 from hipjax import replay as replay_lib
 from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
@@ -45,7 +45,7 @@ VARIANCE_MIN = 1e-7     # oyster's clamp of the factors' variances
 def alpha_phi(config: Config) -> float:
     config = algorithms.resolved(config)
     if config.pearl.alpha_phi is not None:
-        return float(config.pearl.alpha_phi)
+        return sweep.number(config.pearl.alpha_phi)
     return family_value(ALPHA_PHI, config.env.name, ALPHA_PHI_DEFAULT)
 
 
@@ -118,7 +118,10 @@ class PEARL:
         self.obs_size, self.action_size = env.obs_shape[0], env.action_size
         self.train_members = tuple(train_members)
         self.alpha_phi = alpha_phi(config)
-        if self.alpha_phi > 0 and len(self.train_members) < 2:
+        # T and its loss exist when α_φ > 0, and in every run of an α_φ sweep (one structure for
+        # all its values; a 0 among them trains T without letting it act on q_φ).
+        self.uses_model = sweep.is_traced(self.alpha_phi) or self.alpha_phi > 0
+        if len(self.train_members) < 2 and self.uses_model:
             raise ConfigError(f"{config.algo}: the HiP-BMDP loss pairs two different training members, but "
                               f"env.train_members has {len(self.train_members)}; train on at least two or use pearl")
         self.context_dim = self.obs_size * (2 if p.next_obs_in_context else 1) + self.action_size + 1
@@ -137,7 +140,7 @@ class PEARL:
         sac_state = sac.init(k_sac, obs_spec, self.action_size, self.sac_cfg)
         context_params = self.q.init(k_q, jnp.zeros((1, self.context_dim)))
         dynamics_params = {}
-        if self.alpha_phi > 0:
+        if self.uses_model:
             dynamics_params = self.dynamics.init(k_dyn, jnp.zeros((1, self.obs_size)),
                                                  jnp.zeros((1, self.action_size)), jnp.zeros((1, z)))
         return PEARLState(sac=sac_state, context_params=context_params,
@@ -258,7 +261,7 @@ class PEARL:
         kl = jnp.sum(kl_to_standard_normal(mean, var))          # summed over members, as oyster
         total = critic_loss + self.p.kl_weight * kl
         metrics = {"critic_loss": critic_loss, "q_mean": q_mean, "kl": kl, "z_variance": jnp.mean(var)}
-        if self.alpha_phi > 0:
+        if self.uses_model:
             bisim = self.bisim_loss(dynamics_params, mean, rl, k_pair)
             fit_on_q = self.model_error(jax.lax.stop_gradient(dynamics_params), rl.obs, rl.action, tile(mean),
                                         rl.next_obs)

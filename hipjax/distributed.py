@@ -1,0 +1,101 @@
+"""Devices and hosts, through JAX's own runtime: the runs (seeds × sweep points) are sharded over
+a one-axis `Mesh` of `Config.devices` devices, which may span hosts (`jax.distributed`).
+
+Each device runs its own runs as the one-device program would (`jax.shard_map`): nothing crosses
+devices inside a chunk, and the loop-step counter is replicated. With one device in one process
+there is no mesh and the program is the plain jitted one. The host reads what a chunk returns with
+`fetch` (every process gets every run's values, gathered across processes) and only process 0
+writes records (`is_writer`); checkpoints go through Orbax's multi-process path, where each host
+writes its own shards.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from hipjax.knobs import ConfigError
+
+AXIS = "runs"
+RUNS = P(AXIS)          # leaves [runs, ...] split over the mesh
+REPLICATED = P()
+
+
+def make_mesh(config, runs: int) -> Mesh | None:
+    """The mesh the runs are sharded over; None for one device in one process. Refused when the
+    runs do not divide over the devices, naming both numbers and the fix."""
+    available = jax.device_count()
+    count = config.devices or available
+    if count > available:
+        raise ConfigError(f"config field 'devices': {count} devices asked for, but this run sees {available} "
+                          f"({jax.default_backend()}); use --devices {available} or fewer (on a CPU, "
+                          "XLA_FLAGS=--xla_force_host_platform_device_count=N makes N host devices)")
+    if jax.process_count() > 1 and count != available:
+        raise ConfigError(f"config field 'devices': a multi-host run shards over every device of every host "
+                          f"({available}), got --devices {count}; drop --devices")
+    if runs % count:
+        divisors = [d for d in range(1, count + 1) if runs % d == 0]
+        raise ConfigError(
+            f"config field 'devices': {runs} run(s) (seeds x sweep points) do not divide over {count} devices; use "
+            f"--devices {divisors[-1]} (a divisor of {runs}), or --seeds so that the runs are a multiple of {count}")
+    if count == 1 and jax.process_count() == 1:
+        return None
+    return Mesh(np.array(jax.devices()[:count]), (AXIS,))
+
+
+def replicated(mesh: Mesh | None, value: np.ndarray) -> jax.Array:
+    """A host value every process holds alike, as an input replicated over the mesh."""
+    value = np.asarray(value)
+    if mesh is None:
+        return jax.numpy.asarray(value)
+    return jax.make_array_from_callback(value.shape, NamedSharding(mesh, REPLICATED), lambda index: value[index])
+
+
+def fetch(tree):
+    """Host numpy values of a chunk's or an evaluation's outputs, every run's (gathered from the
+    other processes' devices in a multi-host run)."""
+    if jax.process_count() == 1:
+        return jax.device_get(tree)
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(tree, tiled=True)
+
+
+def scalar(x: jax.Array) -> int:
+    """A replicated scalar (the loop-step counter) read from this process's own copy."""
+    return int(np.asarray(x.addressable_data(0)) if isinstance(x, jax.Array) else x)
+
+
+def is_writer() -> bool:
+    """Process 0 writes the run directory's records; every process writes its checkpoint shards."""
+    return jax.process_index() == 0
+
+
+def barrier(name: str) -> None:
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
+def initialize(coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None,
+               auto: bool = False) -> None:
+    """Joins a multi-host run before any JAX computation: with `coordinator` (HOST:PORT, process 0's
+    address) and this process's id of `num_processes`, or with `auto` from the cluster's environment
+    (SLURM, Open MPI, ...; `jax.distributed.initialize()`'s detection)."""
+    if coordinator is None and not auto:
+        if num_processes is not None or process_id is not None:
+            raise ConfigError("--num_processes and --process_id need --coordinator HOST:PORT (or --distributed "
+                              "on a cluster that JAX detects)")
+        return
+    if coordinator is not None and (num_processes is None or process_id is None):
+        raise ConfigError("--coordinator needs --num_processes P and --process_id I (0 <= I < P)")
+    if coordinator is not None and not 0 <= process_id < num_processes:
+        raise ConfigError(f"--process_id must lie in [0, {num_processes}), got {process_id}")
+    if coordinator is None:
+        jax.distributed.initialize()
+    else:
+        jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                                   process_id=process_id)

@@ -1,0 +1,166 @@
+"""Sweeps in one compile, and the runs sharded over devices: a sweep point's runs are the runs a
+separate run at that value makes; two devices compute what one does; the refusals name the
+numbers and the fix. Breadth (every algorithm × every sweepable field) is traced, not compiled."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hipjax
+from hipjax import algorithms, distributed, presets, sweep, trainer
+from hipjax import config as config_lib
+from hipjax import logging as runlog
+from hipjax.config import ConfigError
+
+TINY = hipjax.Config(
+    env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25, train_members=(0, 2, 3)),
+    steps=20, chunk_steps=20, eval_every=20, checkpoint_every=20, warmup_steps=10, batch_size=8,
+    replay_capacity=32, seeds=2, eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
+SWEEP = "sac.actor_lr=0.001,0.01"
+
+
+def _max_difference(a, b) -> float:
+    return max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in
+               zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
+def test_a_sweep_is_a_value_major_grid_and_structural_or_bad_values_are_refused():
+    cfg = config_lib.replace(TINY, sweep="sac.actor_lr=0.001,0.01 sac.discount=0.9,0.99,0.999", seeds=3)
+    assert cfg.runs == 3 * 2 * 3
+    grid = sweep.grid(cfg)
+    assert grid[0] == {"sac.actor_lr": 0.001, "sac.discount": 0.9} and grid[-1] == {"sac.actor_lr": 0.01,
+                                                                                      "sac.discount": 0.999}
+    table = sweep.hyper_table(cfg)
+    assert table["sac.discount"].dtype == np.float32 and table["sac.discount"].shape == (18,)
+    # run r is point r // seeds: seeds of one point are adjacent, points in the grid's order
+    assert table["sac.discount"][:6].tolist() == pytest.approx([0.9] * 3 + [0.99] * 3)
+    assert [c.sac.discount for c in sweep.point_configs(cfg)][:3] == [0.9, 0.99, 0.999]
+    for text, match in [("sac.hidden=64,128", "sac.hidden is not a float hyper-parameter"),
+                        ("env.sticky_p=0,0.1", "env.sticky_p is not a float hyper-parameter"),
+                        ("sac.actor_lr", "is not FIELD=V1,V2"), ("sac.nope=1,2", "no field 'sac.nope'"),
+                        ("sac.actor_lr=1,x", "must be numbers"), ("sac.actor_lr=1,1", "distinct values"),
+                        ("sac.discount=0.9,1.5", r"the value 1.5 of sac.discount is refused.*\[0.0, 1.0\)"),
+                        ("pearl.threshold=1,2", "not a hyper-parameter of the agent")]:
+        with pytest.raises(ConfigError, match=match):
+            config_lib.replace(TINY, sweep=text)
+    with pytest.raises(ConfigError, match="hipbmdp_nobisim is hipbmdp with hipbmdp.alpha_psi=0.0"):
+        presets.preset("cpu", algo="hipbmdp_nobisim", sweep="hipbmdp.alpha_psi=0,1")
+    # A swept value the agent reads as a Python bool cannot share a compile: said by field name.
+    with pytest.raises(ConfigError, match="uses sac.actor_lr to decide its structure"), \
+            sweep.refusing_structural(config_lib.replace(TINY, sweep=SWEEP)):
+        jax.jit(lambda x: x if x > 0 else -x)(1.0)
+
+
+@pytest.mark.parametrize("algo", algorithms.ALGOS)
+def test_every_float_hyper_parameter_of_every_algorithm_traces_as_a_per_run_value(algo):
+    """Every field `sweep` accepts for an algorithm is read as a number by its init, act and
+    update: traced with all of them as per-run leaves of two runs at once."""
+    cfg = presets.preset("cpu", env="cartpole_swingup_v0", algo=algo)
+    names = [n for n in sweep.sweepable_fields(("sac", *algorithms.REGISTRY[algo].sections))
+             if n not in algorithms.REGISTRY[algo].config]          # a variant's fixed value is refused
+    env, members = algorithms.EnvSpec((5,), jnp.float32, 1, 500), (1, 2, 5, 6)
+    base = algorithms.make(cfg, env, members)
+    batch = jax.eval_shape(lambda: _batch(base))
+
+    def run(hyper, key, batch):
+        algo_ = algorithms.make(sweep.with_values(cfg, hyper), env, members)
+        agent = algo_.init(key)
+        acting = algo_.init_acting(agent, jnp.arange(4), key)
+        action = algo_.act(agent, jnp.zeros((4, 5)), jnp.arange(4), key, False, acting)
+        return action, algo_.update(agent, batch, key, jnp.int32(0))
+
+    hyper = {n: jax.ShapeDtypeStruct((2,), jnp.float32) for n in names}
+    action, (agent, metrics) = jax.eval_shape(jax.vmap(run, in_axes=(0, 0, None)), hyper,
+                                              jax.ShapeDtypeStruct((2, 2), jnp.uint32), batch)
+    assert action.shape == (2, 4, 1) and all(m.shape == (2,) for m in metrics.values())
+    assert len(names) >= 10
+
+
+def _batch(algo):
+    from hipjax.bench.measure import random_batch
+
+    batch = random_batch(jax.random.PRNGKey(0), (4, 8), jax.ShapeDtypeStruct((5,), jnp.float32), 1, (1, 2, 5, 6))
+    return algo.random_batch(jax.random.PRNGKey(1), batch) if algo.random_batch else batch
+
+
+@pytest.mark.slow
+def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_and_resumes(tmp_path):
+    cfg = config_lib.replace(TINY, sweep=SWEEP, out=str(tmp_path / "sweep"))
+    program = trainer.build(cfg)
+    assert program.runs == 4
+    result = hipjax.train(cfg, progress=False, program=program)
+    # Point 1 (actor_lr 0.01): its two runs are what a separate two-seed run at 0.01 computes.
+    alone = trainer.build(config_lib.replace(TINY, **{"sac.actor_lr": 0.01}))
+    state, _ = alone.train_chunk(alone.init(jax.random.PRNGKey(TINY.seed)))
+    point = jax.tree.map(lambda x: x[2:4], result.state.seeds.agent)
+    assert _max_difference(point, state.seeds.agent) < 1e-5
+    other = jax.tree.map(lambda x: x[0:2], result.state.seeds.agent)
+    assert _max_difference(other, state.seeds.agent) > 1e-3          # the swept value acts
+    # Records grouped by value: each point a run directory of its own two seeds.
+    points = [tmp_path / "sweep" / "sweep" / f"sac.actor_lr={v}" for v in ("0.001", "0.01")]
+    for directory, lr in zip(points, (0.001, 0.01)):
+        with open(directory / "config.json") as f:
+            saved = json.load(f)
+        assert saved["sac"]["actor_lr"] == lr and saved["sweep"] is None
+        ev = runlog.read(str(directory), "eval")[-1]
+        assert np.asarray(ev["returns"]).shape == (2, 8)
+    full = runlog.read(cfg.out, "eval")[-1]
+    assert runlog.read(str(points[1]), "eval")[-1]["returns"] == full["returns"][2:4]
+    assert "sac.actor_lr=0.001" in result.summary and "sac.actor_lr=0.01" in result.summary
+    assert os.path.exists(os.path.join(cfg.out, "curves.png"))
+    assert hipjax.plot.run_labels([str(p) for p in points]) == ["sac lr_actor=0.001", "sac lr_actor=0.01"] or \
+        len(set(hipjax.plot.run_labels([str(p) for p in points]))) == 2
+    # A sweep resumes like any run; its point directories gain the new records.
+    resumed = hipjax.train(config_lib.replace(cfg, steps=40), resume=True, progress=False, program=program)
+    assert distributed.scalar(resumed.state.step) == 40
+    assert [e["step"] for e in runlog.read(str(points[0]), "eval")] == [20, 40]
+    # Memory: a sweep too big for a device is refused before allocation, with the runs that fit.
+    need = trainer.memory_check(program, jax.random.PRNGKey(0))["state_bytes"]
+    with pytest.raises(ConfigError, match=r"2 run\(s\) per device would fit: lower --seeds or the sweep's values"):
+        trainer.memory_check(program, jax.random.PRNGKey(0), available=int(need * 0.7))
+
+
+DEVICES_SCRIPT = textwrap.dedent("""
+    import sys, jax, numpy as np, hipjax
+    from hipjax import config as config_lib, distributed, trainer
+    from hipjax.config import ConfigError
+    sys.path.insert(0, sys.argv[2])
+    from test_scale import TINY, SWEEP, _max_difference
+    assert jax.device_count() == 2
+    cfg = config_lib.replace(TINY, seeds=1, sweep=SWEEP, out=sys.argv[1])
+    two = hipjax.train(config_lib.replace(cfg, devices=2), progress=False)
+    key, replay = two.state.seeds.key, two.state.seeds.replay.data.obs
+    assert key.sharding.spec == distributed.RUNS and len(key.sharding.device_set) == 2
+    assert {s.data.shape[0] for s in replay.addressable_shards} == {1}
+    assert two.state.step.sharding.is_fully_replicated
+    one = trainer.build(config_lib.replace(cfg, devices=1))
+    state, _ = one.train_chunk(one.init(jax.random.PRNGKey(cfg.seed)))
+    print("difference", _max_difference(jax.device_get(two.state.seeds.agent), state.seeds.agent))
+    for devices, runs in ((2, 3), (3, 2)):
+        try:
+            trainer.build(config_lib.replace(cfg, devices=devices, seeds=runs // 2 or 1,
+                                             sweep=SWEEP if runs == 2 else "sac.actor_lr=1,2,3"))
+        except ConfigError as err:
+            print("refused", err)
+""")
+
+
+@pytest.mark.slow
+def test_two_devices_shard_the_runs_and_compute_what_one_device_does(tmp_path):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(tmp_path / "run"), os.path.dirname(__file__)],
+                         env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.splitlines()
+    difference = float(next(line for line in lines if line.startswith("difference")).split()[1])
+    assert difference < 1e-5
+    refusals = [line for line in lines if line.startswith("refused")]
+    assert "3 run(s) (seeds x sweep points) do not divide over 2 devices; use --devices 1" in refusals[0]
+    assert "3 devices asked for, but this run sees 2" in refusals[1]
