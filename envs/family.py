@@ -179,7 +179,9 @@ class Family:
                              f"0..{self.mj_models[0].ncam - 1}")
         # Reset reads sizes and joint ranges from the CPU model; identical across members.
         self._task._mj_model = self.mj_models[0]
-        models = [mjx.put_model(m, impl="jax") for m in self.mj_models]
+        # On this process's own device: MJX's default, jax.devices()[0], belongs to process 0 in a
+        # multi-host run.
+        models = [mjx.put_model(m, impl="jax", device=jax.local_devices()[0]) for m in self.mj_models]
         # ... and so does anything traced outside `_with_model` (obs_size below): the task's own
         # mjx model must agree with that CPU model (contact counts, e.g. with fidelity="dmc").
         self._task._mjx_model = models[0]

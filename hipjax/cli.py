@@ -208,7 +208,9 @@ def main(argv=None) -> int:
                          help="member letter (A..H) or comma list; repeatable (default: all eight)")
     video_p.add_argument("--episodes", type=int, default=1, help="episodes per member, one after another (default: 1)")
     video_p.add_argument("--size", type=int, default=256, help="panel side in pixels (default: 256)")
-    video_p.add_argument("--seed", type=int, default=0, help="which trained seed acts (default: 0)")
+    video_p.add_argument("--seed", type=int, default=0,
+                         help="which trained seed acts (default: 0); in a sweep, run r: seed r %% seeds of point "
+                              "r // seeds")
     video_p.add_argument("--agent_view", action="store_true",
                          help="beside each panel, hipjax's own frame at the agent's size (84x84 for state runs)")
     video_p.add_argument("--out", default=None, help="file to write, .mp4 or .gif (default: RUN/videos/...)")
@@ -264,7 +266,8 @@ def _run(args, argv, parser) -> int:
         except train_lib.TrainingDiverged as err:
             print(f"error: {err}", file=sys.stderr)
             return EXIT_FAILURE
-        print(result.summary)
+        if distributed.is_writer():
+            print(result.summary)
         return 0
     if args.command == "bench":
         from hipjax import bench

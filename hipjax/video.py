@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from hipjax import checkpoint
+from hipjax import checkpoint, sweep
 from hipjax.config import ConfigError
 
 AGENT_VIEW_SIZE = 84
@@ -51,12 +51,13 @@ def _restore_agents(run_dir: str):
     return program, state, int(mgr.latest_step())
 
 
-def record_episodes(program, agent, members: list[int], episodes: int, key, agent_view: int | None = None):
+def record_episodes(program, agent, members: list[int], episodes: int, key, agent_view: int | None = None,
+                    hyper=None):
     """qpos [T + 1, N, nq] of N = members x episodes deterministic episodes (member-major), their
     returns [N], and with `agent_view` hipjax's frames [T + 1, N, S, S, 3] at that size."""
     from envs import render
 
-    family, algo = program.family, program.algo
+    family, algo = program.family, program.algo_for(hyper)
     ids = np.repeat(np.asarray(members), episodes)
     model, _ = family.members_model(ids)
     spec = None if agent_view is None else render.RenderSpec.of(
@@ -150,15 +151,20 @@ def make_video(run_dir: str, *, members=None, episodes: int = 1, size: int = 256
     program, state, step = _restore_agents(run_dir)
     config, family = program.config, program.family
     chosen = _members(family, members)
-    if not 0 <= seed < config.seeds:
-        raise ConfigError(f"--seed {seed} is not in this run, which trained seeds 0..{config.seeds - 1}")
-    agent = jax.tree.map(lambda x: x[seed], state.seeds.agent)
+    if not 0 <= seed < program.runs:
+        raise ConfigError(f"--seed {seed} is not in this run, which trained "
+                          + (f"runs 0..{program.runs - 1} (seed r % {config.seeds} of sweep point r // "
+                             f"{config.seeds})" if config.sweep else f"seeds 0..{config.seeds - 1}"))
+    agent, hyper = jax.tree.map(lambda x: x[seed], (state.seeds.agent, state.seeds.hyper))
+    which = f"seed {seed}" if not config.sweep else \
+        f"run {seed}: seed {seed % config.seeds} at {sweep.label(sweep.grid(config)[seed // config.seeds])}"
     log(f"hipjax: {len(chosen)} member(s) x {episodes} episode(s) of {family.episode_length} steps from loop "
-        f"step {step} (seed {seed}) ...")
+        f"step {step} ({which}) ...")
     view = None
     if agent_view:
         view = family.image_size if family.obs != "state" else AGENT_VIEW_SIZE
-    qpos, returns, seen = record_episodes(program, agent, chosen, episodes, jax.random.PRNGKey(config.seed + 1), view)
+    qpos, returns, seen = record_episodes(program, agent, chosen, episodes, jax.random.PRNGKey(config.seed + 1), view,
+                                          hyper)
     panels, index = [], 0
     splits = {m: name for name, ids in family.split.items() for m in ids}
     for member in chosen:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import hipjax
-from hipjax import algorithms, distributed, presets, sweep, trainer
+from hipjax import algorithms, distributed, plot, presets, sweep, trainer
 from hipjax import config as config_lib
 from hipjax import logging as runlog
 from hipjax.config import ConfigError
@@ -50,10 +50,10 @@ def test_a_sweep_is_a_value_major_grid_and_structural_or_bad_values_are_refused(
                         ("pearl.threshold=1,2", "not a hyper-parameter of the agent")]:
         with pytest.raises(ConfigError, match=match):
             config_lib.replace(TINY, sweep=text)
-    with pytest.raises(ConfigError, match="hipbmdp_nobisim is hipbmdp with hipbmdp.alpha_psi=0.0"):
+    with pytest.raises(ConfigError, match=r"hipbmdp_nobisim is hipbmdp with hipbmdp\.alpha_psi=0\.0"):
         presets.preset("cpu", algo="hipbmdp_nobisim", sweep="hipbmdp.alpha_psi=0,1")
     # A swept value the agent reads as a Python bool cannot share a compile: said by field name.
-    with pytest.raises(ConfigError, match="uses sac.actor_lr to decide its structure"), \
+    with pytest.raises(ConfigError, match=r"uses sac\.actor_lr to decide its structure"), \
             sweep.refusing_structural(config_lib.replace(TINY, sweep=SWEEP)):
         jax.jit(lambda x: x if x > 0 else -x)(1.0)
 
@@ -77,8 +77,8 @@ def test_every_float_hyper_parameter_of_every_algorithm_traces_as_a_per_run_valu
         return action, algo_.update(agent, batch, key, jnp.int32(0))
 
     hyper = {n: jax.ShapeDtypeStruct((2,), jnp.float32) for n in names}
-    action, (agent, metrics) = jax.eval_shape(jax.vmap(run, in_axes=(0, 0, None)), hyper,
-                                              jax.ShapeDtypeStruct((2, 2), jnp.uint32), batch)
+    action, (_, metrics) = jax.eval_shape(jax.vmap(run, in_axes=(0, 0, None)), hyper,
+                                          jax.ShapeDtypeStruct((2, 2), jnp.uint32), batch)
     assert action.shape == (2, 4, 1) and all(m.shape == (2,) for m in metrics.values())
     assert len(names) >= 10
 
@@ -115,8 +115,7 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_and_resumes(tm
     assert runlog.read(str(points[1]), "eval")[-1]["returns"] == full["returns"][2:4]
     assert "sac.actor_lr=0.001" in result.summary and "sac.actor_lr=0.01" in result.summary
     assert os.path.exists(os.path.join(cfg.out, "curves.png"))
-    assert hipjax.plot.run_labels([str(p) for p in points]) == ["sac lr_actor=0.001", "sac lr_actor=0.01"] or \
-        len(set(hipjax.plot.run_labels([str(p) for p in points]))) == 2
+    assert plot.run_labels([str(p) for p in points]) == ["sac actor_lr=0.001", "sac actor_lr=0.01"]
     # A sweep resumes like any run; its point directories gain the new records.
     resumed = hipjax.train(config_lib.replace(cfg, steps=40), resume=True, progress=False, program=program)
     assert distributed.scalar(resumed.state.step) == 40
@@ -143,10 +142,9 @@ DEVICES_SCRIPT = textwrap.dedent("""
     one = trainer.build(config_lib.replace(cfg, devices=1))
     state, _ = one.train_chunk(one.init(jax.random.PRNGKey(cfg.seed)))
     print("difference", _max_difference(jax.device_get(two.state.seeds.agent), state.seeds.agent))
-    for devices, runs in ((2, 3), (3, 2)):
+    for devices, values in ((2, "sac.actor_lr=1,2,3"), (3, SWEEP)):
         try:
-            trainer.build(config_lib.replace(cfg, devices=devices, seeds=runs // 2 or 1,
-                                             sweep=SWEEP if runs == 2 else "sac.actor_lr=1,2,3"))
+            trainer.build(config_lib.replace(cfg, devices=devices, sweep=values))
         except ConfigError as err:
             print("refused", err)
 """)
@@ -164,3 +162,46 @@ def test_two_devices_shard_the_runs_and_compute_what_one_device_does(tmp_path):
     refusals = [line for line in lines if line.startswith("refused")]
     assert "3 run(s) (seeds x sweep points) do not divide over 2 devices; use --devices 1" in refusals[0]
     assert "3 devices asked for, but this run sees 2" in refusals[1]
+
+
+TINY_FLAGS = ["--env", "cartpole_swingup_v0", "--env.episode_length", "25", "--env.train_members", "0,2,3",
+              "--chunk_steps", "20", "--eval_every", "20", "--checkpoint_every", "20", "--warmup_steps", "10",
+              "--batch_size", "8", "--replay_capacity", "32", "--seeds", "2", "--eval_episodes", "1",
+              "--sac.hidden", "16,16", "--sac.actor_lr", "0.001", "--quiet"]
+
+
+def _two_hosts(run_dir, *flags):
+    """The same train command in two local processes of one forced CPU device each."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1", "JAX_PLATFORMS": "cpu"}
+    procs = [subprocess.Popen([sys.executable, "-m", "hipjax", "train", *TINY_FLAGS, *flags, "--out", str(run_dir),
+                               "--coordinator", f"127.0.0.1:{port}", "--num_processes", "2", "--process_id", str(i)],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    return [out for out, _ in outs]
+
+
+@pytest.mark.skipif(os.environ.get("HIPJAX_TEST_MULTIHOST") != "1",
+                    reason="two processes compile the program (~4 min on 2 cores); HIPJAX_TEST_MULTIHOST=1 runs it")
+def test_two_processes_train_and_resume_one_run_as_one_process_does(tmp_path):
+    run = tmp_path / "hosts"
+    outs = _two_hosts(run, "--steps", "20")
+    assert "run directory" in outs[0] and "run directory" not in outs[1]   # process 0 alone reports ...
+    outs = _two_hosts(run, "--steps", "40", "--resume")               # ... and a resume spans both hosts
+    metrics = runlog.read(str(run), "metrics")
+    assert [m["step"] for m in metrics] == [20, 40]                   # ... and writes the records, once
+    state_dir = run / "checkpoints" / "40" / "state"
+    assert {"ocdbt.process_0", "ocdbt.process_1"} <= set(os.listdir(state_dir))   # each host its shards
+    alone = hipjax.train(config_lib.replace(TINY, steps=40, out=str(tmp_path / "alone"),
+                                            **{"sac.actor_lr": 0.001}), progress=False)
+    for hosts, one in zip(metrics, alone.metrics):
+        for name in ("critic_loss", "actor_loss", "reward"):
+            np.testing.assert_allclose(hosts["per_seed"][name], one["per_seed"][name], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(runlog.read(str(run), "eval")[-1]["returns"], alone.evaluations[-1]["returns"],
+                               rtol=1e-4, atol=1e-3)

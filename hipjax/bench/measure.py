@@ -216,6 +216,7 @@ def program_rates(program: Program, samples: list[float]) -> dict:
     cfg = program.config
     k, t = cfg.chunk_steps, len(program.train_members)
     best = min(samples)
-    return {"seeds": cfg.seeds, "env_steps_per_s": cfg.seeds * k * t / best,
-            "updates_per_s": cfg.seeds * k * updates_per_loop_step(cfg, t) / best, "seconds": samples,
-            "seconds_per_seed": best / cfg.seeds}
+    runs = program.runs        # seeds x sweep points
+    return {"seeds": cfg.seeds, "runs": runs, "env_steps_per_s": runs * k * t / best,
+            "updates_per_s": runs * k * updates_per_loop_step(cfg, t) / best, "seconds": samples,
+            "seconds_per_seed": best / runs}

@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from hipjax import config as config_lib
+from hipjax.bench import scale
 from hipjax.bench.measure import (
     bench_config,
     matmul_ceiling,
@@ -133,6 +134,13 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             say(f"  compiling the chunk of {n} seeds ...")
             seed_programs[n] = Program(dataclasses.replace(cfg, seeds=n), fam)
             seed_timers[n], seed_compile[n] = program_timer(seed_programs[n], k_seeds, with_eval_compile=False)
+    # A sweep of as many values as the most seeds, one seed each: the same number of runs.
+    points = max(seed_counts)
+    if points > 1:
+        say(f"  compiling the chunk of a {points}-value sweep ...")
+        seed_programs["sweep"] = Program(scale.sweep_config(cfg, points), fam)
+        seed_timers["sweep"], seed_compile["sweep"] = program_timer(seed_programs["sweep"], k_seeds,
+                                                                    with_eval_compile=False)
     phase("seeds_compile")
     say(f"  {seed_repeats} rounds of seeds " + ", ".join(map(str, seed_timers)) + " ...")
     seed_samples = interleaved(seed_timers, seed_repeats)
@@ -142,7 +150,17 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         rec = {**program_rates(seed_programs[n], seed_samples[n]), **seed_compile[n]}
         rec["seconds_per_seed_median"] = median(seed_samples[n]) / n
         seeds.append(rec)
+    sweep_rec = None
+    if "sweep" in seed_timers:
+        sweep_rec = {**program_rates(seed_programs["sweep"], seed_samples["sweep"]), **seed_compile["sweep"],
+                     "sweep": seed_programs["sweep"].config.sweep,
+                     "over_seeds": [a / b for a, b in zip(seed_samples["sweep"], seed_samples[points])]}
     del timers, seed_timers, seed_programs
+    devices = {"skipped": "--quick"} if quick else None
+    if devices is None:
+        say("  devices 1 and 2 on forced host devices (a subprocess) ...")
+        devices = scale.devices_rows(cfg, seed_repeats)
+        phase("devices")
 
     # -- derived ----------------------------------------------------------------------------------
     # Ratios within a round (or an epoch pair), then their median: the drift cancels.
@@ -166,6 +184,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     schedule_ratio = median(schedule_pairs) if schedule_pairs else None
     record["rows"] = {"simulation_ceiling": sim, "update_ceiling": upd, "matmul_ceiling": mm,
                       "program": prog, "peer": peer_rec, "program_peer_schedule": peer_schedule, "seeds": seeds,
+                      "sweep": sweep_rec, "devices": devices,
                       "efficiency": {"value": efficiency, "per_round": per_round,
                                      "from_best_calls": predicted / min(samples["program"])},
                       "peer_ratio": {"paper_schedule_pairs": peer_pairs, "peer_schedule_pairs": schedule_pairs},
@@ -209,6 +228,19 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                           f"all seeds together; {rec['seconds_per_seed']:.3g} s per seed-chunk (median "
                           f"{rec['seconds_per_seed_median']:.3g} s)"
                           + (f", chunk compile {rec['compile_chunk_s']:.1f} s" if rec["seeds"] > 1 else "")))
+    if sweep_rec is not None:
+        table.append(_row(f"sweep {points}", sweep_rec["env_steps_per_s"], "env-steps/s",
+                          f"one program training {sweep_rec['sweep']} x 1 seed; {sweep_rec['seconds_per_seed']:.3g} s "
+                          f"per run-chunk; time over seeds {points}: {median(sweep_rec['over_seeds']):.2f} "
+                          f"({_span(sweep_rec['over_seeds'])}), chunk compile {sweep_rec['compile_chunk_s']:.1f} s "
+                          f"(one compile for all {points} values)"))
+    if devices and "skipped" not in devices:
+        table.append(_row("speed, devices 2 / 1", devices["ratio"], "x",
+                          f"2 runs (seeds 2) sharded over 2 forced host devices against 1 device, median of "
+                          f"{len(devices['ratios'])} rounds ({_span(devices['ratios'])}); host devices share this "
+                          f"machine's {devices['cores']} cores, so this is the sharding's overhead, not a speed-up"))
+    elif devices:
+        table.append(_row("speed, devices 2 / 1", None, "x", devices["skipped"]))
     record["table"] = table
     record["phase_wall_s"] = phases
 
@@ -225,6 +257,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
           if peer_schedule else []),
         _target("chunk compile <= 60 s", prog["compile_chunk_s"] <= TARGETS["compile_chunk_s"],
                 f"{prog['compile_chunk_s']:.1f} s"),
+        *([_target(f"a {points}-value sweep costs what {points} seeds do (within 15%)",
+                   median(sweep_rec["over_seeds"]) <= 1.15, f"{median(sweep_rec['over_seeds']):.2f} x")]
+          if sweep_rec else []),
         _target("per-seed cost falls with seeds", falls,
                 "median per-seed chunk s, "
                 + ", ".join(f"{rec['seeds']}: {rec['seconds_per_seed_median']:.3g}" for rec in seeds)),

@@ -24,8 +24,10 @@ def timer(fn: Callable[[Any], Any], arg: Any) -> Timer:
 
     `arg` is first committed to the default device: arrays made eagerly are uncommitted, jit's
     outputs committed, and a jitted function called with both compiles twice (the second time
-    inside the first timed call)."""
-    state = [jax.block_until_ready(fn(jax.device_put(arg, jax.devices()[0])))]
+    inside the first timed call). A state sharded over several devices stays where it is."""
+    place = lambda x: x if isinstance(x, jax.Array) and len(x.sharding.device_set) > 1 else \
+        jax.device_put(x, jax.devices()[0])
+    state = [jax.block_until_ready(fn(jax.tree.map(place, arg)))]
 
     def call() -> float:
         t0 = time.perf_counter()
