@@ -1,4 +1,5 @@
-# hipjax: `make install`, `make test`, `make train ENV=walker_run_v1 [OBS=pixels]`, `make bench ENV=walker_run_v1`
+# hipjax: `make install`, `make test`, `make train ENV=walker_run_v1 [OBS=pixels] [SWEEP="hipbmdp.alpha_psi=0,0.1"]`,
+# `make bench ENV=walker_run_v1`
 PYTHON ?= python3.11
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -8,9 +9,11 @@ STEPS ?=
 SEEDS ?=
 OUT ?=
 OBS ?=
+SWEEP ?=
+DEVICES ?=
 export MUJOCO_GL ?= egl
 
-TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT)) $(if $(OBS),--obs $(OBS))
+TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT)) $(if $(OBS),--obs $(OBS)) $(if $(SWEEP),--sweep "$(SWEEP)") $(if $(DEVICES),--devices $(DEVICES))
 
 .PHONY: install test train bench lint video render-check
 

@@ -243,9 +243,7 @@ def sweep_points(run_dir: str) -> list[str]:
     from hipjax import sweep
 
     config = _config(run_dir)
-    if config is None or not config.sweep:
-        return []
-    return [os.path.join(run_dir, "sweep", sweep.label(p).replace(" ", "_")) for p in sweep.grid(config)]
+    return [] if config is None else sweep.point_dirs(config, run_dir)
 
 
 def default_out(run_dirs: list[str]) -> str:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import itertools
+import os
 import types
 import typing
 
@@ -98,6 +99,13 @@ def grid(config) -> list[dict[str, float]]:
 
 def label(point: dict[str, float]) -> str:
     return " ".join(f"{name}={value:g}" for name, value in point.items())
+
+
+def point_dirs(config, run_dir: str) -> list[str]:
+    """Each point's run directory, <run>/sweep/<field>=<value>[_<field>=<value>...]; [] without a sweep."""
+    if not config.sweep:
+        return []
+    return [os.path.join(run_dir, "sweep", label(p).replace(" ", "_")) for p in grid(config)]
 
 
 def point_configs(config) -> list:

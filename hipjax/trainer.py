@@ -288,9 +288,7 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     parameters = records.parameter_count(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype),
                                                       state.seeds.agent))
     step = program.step_of(state)
-    points = sweep.grid(config)
-    point_dirs = [os.path.join(run_dir, "sweep", sweep.label(p).replace(" ", "_")) for p in points] if config.sweep \
-        else []
+    point_dirs = sweep.point_dirs(config, run_dir)
     if writer:
         with open(os.path.join(run_dir, "parameters.json"), "w") as f:
             json.dump(parameters, f, indent=2)

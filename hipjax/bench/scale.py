@@ -2,8 +2,8 @@
 compile each; the per-run cost), and the same two runs on one and on two devices.
 
 The devices rows run in a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=2:
-host devices are threads of one CPU, so on a machine of few cores they measure what the sharding
-costs, not a speed-up (each device gets the cores the other one needs)."""
+host devices are threads of one CPU sharing its cores, so they measure how two device programs use
+those cores against one program, not what more hardware would give."""
 
 from __future__ import annotations
 

@@ -32,6 +32,9 @@ from hipjax.program import Program
 SEED_COUNTS = (1, 2, 4, 8)
 QUICK_SEED_COUNTS = (1, 2)
 DEFAULT_OUT = os.path.join("experiments", "results", "bench")
+# Forced host devices are threads of one process on the same cores: no hardware is added.
+DEVICES_NOTE = ("host devices share this machine's {cores} cores, so the ratio says how well two device programs "
+                "use them against one program's own threads, not what more hardware would give")
 TARGETS = {"efficiency": 0.85, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
 
 
@@ -237,8 +240,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     if devices and "skipped" not in devices:
         table.append(_row("speed, devices 2 / 1", devices["ratio"], "x",
                           f"2 runs (seeds 2) sharded over 2 forced host devices against 1 device, median of "
-                          f"{len(devices['ratios'])} rounds ({_span(devices['ratios'])}); host devices share this "
-                          f"machine's {devices['cores']} cores, so this is the sharding's overhead, not a speed-up"))
+                          f"{len(devices['ratios'])} rounds ({_span(devices['ratios'])}); "
+                          + DEVICES_NOTE.format(**devices)))
     elif devices:
         table.append(_row("speed, devices 2 / 1", None, "x", devices["skipped"]))
     record["table"] = table
