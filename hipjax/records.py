@@ -183,8 +183,11 @@ def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: 
                      f"{cfg.replay_capacity})")
     if timings.get("train_s"):
         sps = chunks * cfg.chunk_steps / timings["train_s"]
+        runs = timings.get("runs", cfg.seeds)
         lines.append(f"speed: {sps:.0f} loop steps/s = {sps * timings['train_members']:.0f} env-steps/s "
-                     f"({timings['train_members']} members), excluding compile ({timings['compile_chunk_s']:.0f} s "
+                     f"({timings['train_members']} members"
+                     + (f"; each of the {runs} runs, {sps * timings['train_members'] * runs:.0f} in all" if runs > 1
+                        else "") + "), excluding compile ({timings['compile_chunk_s']:.0f} s "
                      f"chunk, {timings['compile_eval_s']:.0f} s evaluation); evaluation took {timings['eval_s']:.0f} s")
     lines.append(f"run directory: {run_dir}")
     return "\n".join(lines)

@@ -98,7 +98,9 @@ def grid(config) -> list[dict[str, float]]:
 
 
 def label(point: dict[str, float]) -> str:
-    return " ".join(f"{name}={value:g}" for name, value in point.items())
+    """"field=value ...", each value in its shortest exact form (distinct values, distinct labels)."""
+    short = lambda v: f"{v:g}" if float(f"{v:g}") == v else repr(v)
+    return " ".join(f"{name}={short(value)}" for name, value in point.items())
 
 
 def point_dirs(config, run_dir: str) -> list[str]:

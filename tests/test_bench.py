@@ -17,7 +17,8 @@ TINY = hipjax.Config(
     env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), batch_size=8, replay_capacity=64,
     warmup_steps=5, eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
 ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer",
-        "program, peer schedule", "compile", "seeds 1", "seeds 2")
+        "program, peer schedule", "compile", "seeds 1", "seeds 2", "sweep 2", "speed, devices 2 / 1")
+UNMEASURED = ("peer", "speed, devices 2 / 1")     # --no_peer; devices only outside --quick
 
 
 # Session scope: built once per worker even where a scheduler interleaves files (minutes of compiles).
@@ -38,9 +39,10 @@ def test_every_row_is_measured_and_printed(result):
         assert name in printed
     values = {r["name"]: r["value"] for r in record["table"]}
     for name in ROWS:
-        if name != "peer":
+        if name not in UNMEASURED:
             assert np.isfinite(values[name]) and values[name] > 0, name
     assert values["peer"] is None and "skipped" in record["rows"]["peer"]
+    assert values["speed, devices 2 / 1"] is None and record["rows"]["devices"] == {"skipped": "--quick"}
     rows = record["rows"]
     assert rows["update_ceiling"]["batch_shape"] == [4, 8]           # joint: [T, B]
     assert rows["update_ceiling"]["flops_per_update"] > 0
@@ -48,6 +50,9 @@ def test_every_row_is_measured_and_printed(result):
     assert {(s["in"], s["out"]) for s in rows["matmul_ceiling"]["shapes"]} >= {(16, 16)}
     assert rows["compile"]["chunk_s"] > 0 and rows["compile"]["evaluation_s"] > 0
     assert [s["seeds"] for s in rows["seeds"]] == [1, 2]
+    # The sweep row: 2 values of one seed, the runs of the seeds 2 row, timed in the same rounds.
+    assert rows["sweep"]["runs"] == 2 and rows["sweep"]["seeds"] == 1 and rows["sweep"]["sweep"].count(",") == 1
+    assert len(rows["sweep"]["over_seeds"]) == len(rows["seeds"][1]["seconds"])
     assert len(rows["program"]["seconds"]) == record["repeats"] == 2
     assert rows["program_peer_schedule"]["updates_per_s"] > 0
     assert record["loop_steps"] == 20 and record["members"] == 4
@@ -57,7 +62,8 @@ def test_targets_are_reported_not_asserted(result):
     record, _, printed = result
     targets = {t["target"]: t["status"] for t in record["targets"]}
     assert set(targets) == {"efficiency >= 0.85", "program >= 1.2 x peer", "chunk compile <= 60 s",
-                            "per-seed cost falls with seeds", "program >= 1.2 x peer at the peer's schedule"}
+                            "per-seed cost falls with seeds", "program >= 1.2 x peer at the peer's schedule",
+                            "a 2-value sweep costs what 2 seeds do (within 15%)"}
     assert targets["program >= 1.2 x peer"] == targets["program >= 1.2 x peer at the peer's schedule"] == "SKIP"
     assert all(s in ("PASS", "MISS", "SKIP") for s in targets.values())
     assert "targets:" in printed

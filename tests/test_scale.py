@@ -128,7 +128,7 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_and_resumes(tm
 
 DEVICES_SCRIPT = textwrap.dedent("""
     import sys, jax, numpy as np, hipjax
-    from hipjax import config as config_lib, distributed, trainer
+    from hipjax import checkpoint, config as config_lib, distributed, trainer
     from hipjax.config import ConfigError
     sys.path.insert(0, sys.argv[2])
     from test_scale import TINY, SWEEP, _max_difference
@@ -140,6 +140,11 @@ DEVICES_SCRIPT = textwrap.dedent("""
     assert {s.data.shape[0] for s in replay.addressable_shards} == {1}
     assert two.state.step.sharding.is_fully_replicated
     one = trainer.build(config_lib.replace(cfg, devices=1))
+    # The 2-device checkpoint restores onto 1 device (--devices may change on --resume), bit for bit.
+    restored = checkpoint.restore(checkpoint.manager(cfg.out), one.init(jax.random.PRNGKey(cfg.seed)),
+                                  config_lib.replace(cfg, devices=1))
+    assert len(restored.seeds.key.sharding.device_set) == 1
+    print("restored", _max_difference(jax.device_get(two.state.seeds.agent), restored.seeds.agent))
     state, _ = one.train_chunk(one.init(jax.random.PRNGKey(cfg.seed)))
     print("difference", _max_difference(jax.device_get(two.state.seeds.agent), state.seeds.agent))
     for devices, values in ((2, "sac.actor_lr=1,2,3"), (3, SWEEP)):
@@ -157,8 +162,8 @@ def test_two_devices_shard_the_runs_and_compute_what_one_device_does(tmp_path):
                          env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     lines = out.stdout.splitlines()
-    difference = float(next(line for line in lines if line.startswith("difference")).split()[1])
-    assert difference < 1e-5
+    number = lambda name: float(next(line for line in lines if line.startswith(name)).split()[1])
+    assert number("restored") == 0.0 and number("difference") < 1e-5
     refusals = [line for line in lines if line.startswith("refused")]
     assert "3 run(s) (seeds x sweep points) do not divide over 2 devices; use --devices 1" in refusals[0]
     assert "3 devices asked for, but this run sees 2" in refusals[1]

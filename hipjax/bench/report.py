@@ -59,6 +59,7 @@ def markdown(record: dict) -> str:
              + (f" ({m['cores_usable']} usable)" if "cores_usable" in m else "")
              + (f", load average {', '.join(f'{x:.1f}' for x in m['load_average'])} at the start"
                 if "load_average" in m else ""),
+             f"- commit: {m.get('commit') or 'not recorded'}",
              f"- versions: jax {m['jax']}, jaxlib {m['jaxlib']}, brax {m['brax']}, mujoco {m['mujoco']}, "
              f"Python {m['python']}, backend {m['backend']}",
              f"- work: K = {record['loop_steps']} loop steps x {record['members']} training members, "

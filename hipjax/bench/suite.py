@@ -137,8 +137,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             say(f"  compiling the chunk of {n} seeds ...")
             seed_programs[n] = Program(dataclasses.replace(cfg, seeds=n), fam)
             seed_timers[n], seed_compile[n] = program_timer(seed_programs[n], k_seeds, with_eval_compile=False)
-    # A sweep of as many values as the most seeds, one seed each: the same number of runs.
-    points = max(seed_counts)
+    # A sweep of as many values as a seeds row (up to 4, to keep the bench's time), one seed each:
+    # the same number of runs.
+    points = max(n for n in seed_counts if n <= 4)
     if points > 1:
         say(f"  compiling the chunk of a {points}-value sweep ...")
         seed_programs["sweep"] = Program(scale.sweep_config(cfg, points), fam)

@@ -78,4 +78,22 @@ def machine_info() -> dict:
             info[mod] = None
     with contextlib.suppress(OSError):
         info["load_average"] = list(os.getloadavg())
+    info["commit"] = _commit()
     return info
+
+
+def _commit() -> str | None:
+    """The code's git commit, with "+changes" when the work tree differs from it (None outside git)."""
+    import subprocess
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                              timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
