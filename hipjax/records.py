@@ -187,7 +187,7 @@ def summary_text(config, *, parameters: dict, evaluations: list[dict], timings: 
         lines.append(f"speed: {sps:.0f} loop steps/s = {sps * timings['train_members']:.0f} env-steps/s "
                      f"({timings['train_members']} members"
                      + (f"; each of the {runs} runs, {sps * timings['train_members'] * runs:.0f} in all" if runs > 1
-                        else "") + "), excluding compile ({timings['compile_chunk_s']:.0f} s "
+                        else "") + f"), excluding compile ({timings['compile_chunk_s']:.0f} s "
                      f"chunk, {timings['compile_eval_s']:.0f} s evaluation); evaluation took {timings['eval_s']:.0f} s")
     lines.append(f"run directory: {run_dir}")
     return "\n".join(lines)

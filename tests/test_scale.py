@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import hipjax
-from hipjax import algorithms, distributed, plot, presets, sweep, trainer
+from hipjax import algorithms, distributed, plot, presets, records, sweep, trainer
 from hipjax import config as config_lib
 from hipjax import logging as runlog
 from hipjax.config import ConfigError
@@ -52,6 +52,14 @@ def test_a_sweep_is_a_value_major_grid_and_structural_or_bad_values_are_refused(
             config_lib.replace(TINY, sweep=text)
     with pytest.raises(ConfigError, match=r"hipbmdp_nobisim is hipbmdp with hipbmdp\.alpha_psi=0\.0"):
         presets.preset("cpu", algo="hipbmdp_nobisim", sweep="hipbmdp.alpha_psi=0,1")
+    # The summary of a sweep: the per-run and total speed, the memory per device.
+    timings = {"train_s": 10.0, "train_members": 4, "runs": 18, "devices": 2, "compile_chunk_s": 3.0,
+               "compile_eval_s": 2.0, "eval_s": 1.0, "state_bytes": 2**21, "state_bytes_per_device": 2**20,
+               "replay_bytes": 2**20, "replay_bytes_per_member": 2**10}
+    text = records.summary_text(cfg, parameters={"total": 1}, evaluations=[], timings=timings, chunks=2, run_dir="r")
+    assert "x 3 seed(s) x 6 sweep points" in text and "{" not in text
+    assert "16 env-steps/s (4 members; each of the 18 runs, 288 in all)" in text
+    assert "(1.0 MiB per device on 2), of it the replay 1.0 MiB (50%;" in text
     # A swept value the agent reads as a Python bool cannot share a compile: said by field name.
     with pytest.raises(ConfigError, match=r"uses sac\.actor_lr to decide its structure"), \
             sweep.refusing_structural(config_lib.replace(TINY, sweep=SWEEP)):
