@@ -142,8 +142,7 @@ class Program:
 
     def _init(self, key: jax.Array) -> TrainState:
         """Seed s of every sweep point starts from the key of seed s of a run without the sweep."""
-        points = len(sweep.grid(self.config))
-        keys = jnp.tile(jax.random.split(key, self.config.seeds), (points, 1))
+        keys = jnp.tile(jax.random.split(key, self.config.seeds), (self.runs // self.config.seeds, 1))
         hyper = {name: jnp.asarray(v) for name, v in sweep.hyper_table(self.config).items()}
         if self.mesh is not None:      # this device's runs
             first = jax.lax.axis_index(distributed.AXIS) * self.local_runs

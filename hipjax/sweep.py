@@ -117,6 +117,14 @@ def point_configs(config) -> list:
     return [config_lib.replace(config, sweep=None, **point) for point in grid(config)]
 
 
+def run_name(config, run: int) -> str:
+    """"seed s", or in a sweep "seed s at field=value": what run `run` of the runs axis is."""
+    run = int(run)
+    if not config.sweep:
+        return f"seed {run}"
+    return f"seed {run % config.seeds} at {label(grid(config)[run // config.seeds])}"
+
+
 def runs_of_point(config, index: int) -> slice:
     return slice(index * config.seeds, (index + 1) * config.seeds)
 
@@ -144,7 +152,7 @@ def with_values(config, hyper: dict):
 def number(value):
     """A float hyper-parameter as the agents compute with it: a Python float, or a swept run's
     traced leaf as it is."""
-    return value if hasattr(value, "dtype") else float(value)
+    return value if is_traced(value) else float(value)
 
 
 def is_traced(value) -> bool:

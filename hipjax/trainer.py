@@ -223,13 +223,6 @@ class _Records:
             log.write(kind, point)
 
 
-def _runs_named(config: Config, runs) -> str:
-    if not config.sweep:
-        return f"seeds {list(map(int, runs))}"
-    points = sweep.grid(config)
-    return "runs " + ", ".join(f"seed {r % config.seeds} at {sweep.label(points[r // config.seeds])}" for r in runs)
-
-
 def _available_host_memory() -> int | None:
     try:
         with open("/proc/meminfo") as f:
@@ -326,9 +319,10 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
             step = program.step_of(state)
             if not np.all(summary["finite"]):
                 bad = [k for k, ok in summary["finite_by_part"].items() if not np.all(ok)]
+                runs = ", ".join(sweep.run_name(config, r) for r in np.flatnonzero(~summary["finite"]))
                 raise TrainingDiverged(
                     f"training diverged before loop step {step}: non-finite values in "
-                    f"{', '.join(bad)} ({_runs_named(config, np.flatnonzero(~summary['finite']))}). "
+                    f"{', '.join(bad)} ({runs}). "
                     f"The last good checkpoint in {run_dir}/checkpoints is kept; lower the learning rates "
                     "or check the rewards, then resume or restart.")
             seconds = max(time.perf_counter() - t0, 1e-9)

@@ -156,8 +156,7 @@ def make_video(run_dir: str, *, members=None, episodes: int = 1, size: int = 256
                           + (f"runs 0..{program.runs - 1} (seed r % {config.seeds} of sweep point r // "
                              f"{config.seeds})" if config.sweep else f"seeds 0..{config.seeds - 1}"))
     agent, hyper = jax.tree.map(lambda x: x[seed], (state.seeds.agent, state.seeds.hyper))
-    which = f"seed {seed}" if not config.sweep else \
-        f"run {seed}: seed {seed % config.seeds} at {sweep.label(sweep.grid(config)[seed // config.seeds])}"
+    which = sweep.run_name(config, seed) if not config.sweep else f"run {seed}: {sweep.run_name(config, seed)}"
     log(f"hipjax: {len(chosen)} member(s) x {episodes} episode(s) of {family.episode_length} steps from loop "
         f"step {step} ({which}) ...")
     view = None
