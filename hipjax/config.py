@@ -139,6 +139,9 @@ class Config:
     replay_capacity: int = knob(100_000, "replay transitions kept per training member")
     warmup_steps: int = knob(1_000, "loop steps of uniform random actions before the first update")
     warmup_burst: bool = knob(False, "the original's: at loop step warmup_steps, warmup_steps updates at once")
+    policy_lag: bool = knob(False, "each update samples the replay as it was before this loop step's transition, "
+                            "so the env step and the update are independent and XLA may run them at once; the "
+                            "acting policy then lags the data by one step (docs/speed.md)")
     update: str = knob("joint", "per_task: one update per training member per loop step, on its own samples "
                                 "(Algorithm 1); joint: one update on a task-stratified batch", choices=UPDATE_SCHEDULES)
     updates_per_step: int = knob(1, "gradient updates per loop step")
@@ -175,6 +178,8 @@ class Config:
              f"({self.batch_size}) cannot exceed replay_capacity ({self.replay_capacity})"),
             ("warmup_steps", self.warmup_steps >= 1 or self.batch_size <= 1,
              "must be >= 1 so the replay holds data before the first update"),
+            ("warmup_steps", self.warmup_steps >= 1 or not self.policy_lag,
+             "must be >= 1 with policy_lag: the first update reads the replay before that step's transition"),
             ("hipbmdp.pairing", self.hipbmdp.pairing != "own_states" or self.update == "joint",
              "'own_states' pairs rows of a task-stratified batch and needs update='joint'"),
             ("update", self.algo not in JOINT_ONLY_ALGOS or self.update == "joint",

@@ -106,6 +106,15 @@ class Program:
     def step_of(self, state: TrainState) -> int:
         return distributed.scalar(state.step)
 
+    def chunk_compiler_options(self) -> dict | None:
+        """XLA options for this program's training chunk only, not process-wide. With policy_lag
+        the update reads the replay that the loop step then writes, and XLA's default copy
+        insertion copied the whole buffer every loop step for it (2x the step); its region
+        analysis orders the reads before the write instead (docs/speed.md)."""
+        if self.config.policy_lag and jax.default_backend() == "cpu":
+            return {"xla_cpu_copy_insertion_use_region_analysis": True}
+        return None
+
     def compiled(self, state: TrainState, phase=None):
         """(chunk, evaluate, compile seconds), compiled ahead of time once per Program.
         `phase(text)`, a context manager, frames each compile (the trainer's progress lines)."""
@@ -114,7 +123,7 @@ class Program:
             with phase(f"compiling the training chunk ({self.config.chunk_steps} loop steps)"), \
                     sweep.refusing_structural(self.config):
                 t0 = time.perf_counter()
-                chunk = self.train_chunk.lower(state).compile()
+                chunk = self.train_chunk.lower(state).compile(compiler_options=self.chunk_compiler_options())
             with phase("compiling the evaluation"):
                 t1 = time.perf_counter()
                 evaluate = self.evaluate.lower(state).compile()
@@ -185,7 +194,10 @@ class Program:
         replay = replay_lib.add(s.replay, transition, episode_step=s.env.t)
 
         updating = step >= cfg.warmup_steps
-        updates = lambda agent, key: self._updates(algo, agent, replay, s.acting, key, step)
+        # With policy_lag the update reads the replay before this step's transition: nothing of
+        # the env step feeds it, so XLA may run the two side by side (chunk_compiler_options).
+        sampled = s.replay if cfg.policy_lag else replay
+        updates = lambda agent, key: self._updates(algo, agent, sampled, s.acting, key, step)
         regular = lambda agent, key: cond_or_zero_metrics(updating, updates, agent, key)
         if cfg.warmup_burst and cfg.warmup_steps > 0:
             # The original's: when warm-up ends, warmup_steps updates at once (all at this loop step).

@@ -262,6 +262,7 @@ def test_non_finite_training_stops_with_a_clear_message_and_keeps_the_checkpoint
     ({"sac.discount": 1.5}, "sac.discount"), ({"sac.hidden": (0,)}, "sac.hidden"),
     ({"env.sticky_p": -0.1}, "env.sticky_p"), ({"env.name": "walker_fly"}, "env.name"),
     ({"env.train_members": (1, 1)}, "env.train_members"),
+    (dict(policy_lag=True, warmup_steps=0), "warmup_steps"),
 ])
 def test_config_validation_names_the_field(overrides, field):
     with pytest.raises(ValueError, match=f"config field '{field}'"):
@@ -326,6 +327,42 @@ def test_warmup_burst_and_the_protocol_hooks_the_program_runs_through():
     assert int(state.seeds.agent["updates"][0]) == TINY.warmup_steps + (TINY.chunk_steps - TINY.warmup_steps - 1)
     assert float(state.seeds.agent["reward_seen"][0]) == 7.0               # every update read `sample`'s batch
     np.testing.assert_array_equal(np.asarray(state.seeds.acting), [[TINY.chunk_steps] * 3])   # one per step
+
+
+def test_policy_lag_updates_on_the_replay_before_the_loop_steps_transition():
+    """With policy_lag the update at loop step t samples the replay holding t transitions per
+    member (not t + 1): a spy on `sample` records the fill it read. The number of updates and of
+    stored transitions are the unlagged program's, and so are the compiled chunk's copies of
+    replay-sized arrays (XLA's default copy insertion added one of the buffer every loop step)."""
+    seen, copies = {}, {}
+    for lag in (False, True):
+        program = train_lib.build(dataclasses.replace(TINY, seeds=1, policy_lag=lag))
+        real = program.algo
+
+        def sample(replay, key, b, acting, real=real):
+            return real.sample(replay, key, b, acting).replace(reward=jnp.full((3, b), replay.size, jnp.float32))
+
+        def update(agent, batch, key, step, real=real):
+            inner, metrics = real.update(agent["agent"], batch, key, step)
+            fill = batch.reward[0, 0].astype(jnp.int32)
+            return {"agent": inner, "first": jnp.minimum(agent["first"], fill),
+                    "last": jnp.maximum(agent["last"], fill)}, metrics
+
+        program.algo = real._replace(
+            init=lambda key, real=real: {"agent": real.init(key), "first": jnp.int32(1 << 30),
+                                         "last": jnp.int32(0)},
+            act=lambda agent, *args, real=real: real.act(agent["agent"], *args), update=update, sample=sample)
+        state = jax.jit(program._init)(jax.random.PRNGKey(0))
+        chunk = jax.jit(program._train_chunk).lower(state).compile(
+            compiler_options=program.chunk_compiler_options())
+        copies[lag] = sorted(re.findall(rf"= (f32\[3,{TINY.replay_capacity}[\],][^ ]*) copy\(", chunk.as_text()))
+        state, summary = chunk(state)
+        seen[lag] = (int(state.seeds.agent["first"][0]), int(state.seeds.agent["last"][0]),
+                     int(summary["updates"][0]), int(state.seeds.replay.size[0]))
+    w, k = TINY.warmup_steps, TINY.chunk_steps
+    # Loop steps w..k-1 update; unlagged, step t's update reads the replay after its transition.
+    assert seen == {False: (w + 1, k, k - w, k), True: (w, k - 1, k - w, k)}
+    assert copies[True] == copies[False]
 
 
 def test_resume_without_a_checkpoint_and_out_on_a_used_directory_are_refused(tmp_path):

@@ -196,7 +196,7 @@ def program_timer(program: Program, key, *, with_eval_compile: bool) -> tuple[Ti
         chunk, _, compile_times = program.compiled(state)
     else:
         t0 = time.perf_counter()
-        chunk = program.train_chunk.lower(state).compile()
+        chunk = program.train_chunk.lower(state).compile(compiler_options=program.chunk_compiler_options())
         compile_times = {"compile_chunk_s": time.perf_counter() - t0}
     timed = [False]
 
