@@ -11,17 +11,34 @@ import jax
 import jax.numpy as jnp
 
 
-def periodic(step: jax.Array, period: int) -> jax.Array:
+def periodic(step: jax.Array, period: int) -> jax.Array | bool:
     """Whether loop step `step` is one of the periodic (actor, target) steps. `step` is the
     program's loop step, shared by all seeds, so a `lax.cond` on this stays a real branch under
-    the seed vmap; a per-seed counter would be batched and make XLA run both branches."""
+    the seed vmap; a per-seed counter would be batched and make XLA run both branches. With
+    period 1 every step is one: the Python `True`, so `when` and `cond_or_zero_metrics` call
+    the step directly. A cond that is always taken cost ~10% of a width-256 SAC update on the
+    CPU (experiments/results/README.md, Speed)."""
     chex.assert_shape(step, ())
+    if period == 1:
+        return True
     return step % period == 0
 
 
-def cond_or_zero_metrics(pred: jax.Array, fn: Callable[..., tuple[Any, dict]], operand, *args):
+def when(pred: jax.Array | bool, fn: Callable[[Any], Any], operand):
+    """`fn(operand)` where `pred`, else the operand unchanged: a `lax.cond`, or the call itself
+    when `pred` is the static `True` of `periodic`."""
+    if pred is True:
+        return fn(operand)
+    return jax.lax.cond(pred, fn, lambda operand: operand, operand)
+
+
+def cond_or_zero_metrics(pred: jax.Array | bool, fn: Callable[..., tuple[Any, dict]], operand, *args):
     """`fn(operand, *args) -> (operand, metrics)` where `pred`; elsewhere the operand unchanged
-    and the metrics as zeros of the same structure, in one `lax.cond`."""
+    and the metrics as zeros of the same structure, in one `lax.cond` (`fn` itself when `pred`
+    is the static `True` of `periodic`)."""
+    if pred is True:
+        return fn(operand, *args)
+
     def skip(operand, *args):
         shapes = jax.eval_shape(fn, operand, *args)[1]
         return operand, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)

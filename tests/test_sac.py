@@ -1,5 +1,7 @@
 """SAC pieces against hand computations and numerical references, and the update's schedule."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -180,6 +182,19 @@ def test_periodic_steps_stay_real_branches_under_a_seed_vmap(agent, batch):
     jaxpr = jax.make_jaxpr(jax.vmap(lambda a, k, step: sac.update(a, CFG, batch, k, step), in_axes=(0, 0, None)))(
         agents, jax.random.split(jax.random.PRNGKey(0), 2), jnp.int32(0))
     assert str(jaxpr).count("cond[") == 2
+
+
+def test_period_one_steps_without_a_cond_and_computes_what_the_taken_cond_does(agent, update, batch):
+    """With actor and target periods of 1 (Brax's and the original's schedule) the update has no
+    cond at all; its result is the periodic update's on a step where both conds are taken."""
+    every = dataclasses.replace(CFG, actor_update_period=1, target_update_period=1)
+    key = jax.random.PRNGKey(6)
+    jaxpr = jax.make_jaxpr(lambda a, step: sac.update(a, every, batch, key, step))(agent, jnp.int32(1))
+    assert "cond[" not in str(jaxpr)
+    direct, _ = jax.jit(lambda a: sac.update(a, every, batch, key, jnp.int32(1)))(agent)
+    taken, _ = update(agent, batch, key, 0)          # step 0: CFG's actor and target steps
+    assert not _tree_equal(direct.actor_params, agent.actor_params)
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), direct, taken)
 
 
 def test_target_moves_only_on_target_steps(agent, update, batch):

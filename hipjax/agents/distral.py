@@ -51,7 +51,7 @@ from hipjax.agents import family_value, sac
 from hipjax.algorithms import Algorithm
 from hipjax.config import Config
 from hipjax.optim import gradient_step
-from hipjax.schedule import periodic
+from hipjax.schedule import periodic, when
 from hipjax.types import Transition, check_update_batch
 
 NUM_IDS = len(envs.MEMBERS)
@@ -221,9 +221,8 @@ class Distral:
             return gradient_step(self.central_opt, grad, args[1], args[0])
 
         # π0 steps with the task actors (mtrl steps it in each task's actor step).
-        central, central_opt_state = jax.lax.cond(
-            periodic(step, self.cfg.actor_update_period), step_central, lambda a: a,
-            (agent.central_params, agent.central_opt_state))
+        central, central_opt_state = when(periodic(step, self.cfg.actor_update_period), step_central,
+                                          (agent.central_params, agent.central_opt_state))
         agent = DistralState(tasks=tasks, central_params=central, central_opt_state=central_opt_state)
         return agent, jax.tree.map(lambda x: jnp.mean(x).astype(jnp.float32), metrics)
 

@@ -25,7 +25,7 @@ from hipjax.algorithms import Algorithm
 from hipjax.config import SACConfig
 from hipjax.networks import PixelEncoder, StateEncoder, TanhGaussianActor, TwinCritic
 from hipjax.optim import gradient_step
-from hipjax.schedule import cond_or_zero_metrics, periodic
+from hipjax.schedule import cond_or_zero_metrics, periodic, when
 from hipjax.types import Transition, check_update_batch
 
 
@@ -248,7 +248,7 @@ def target_step(agent: SACState, cfg: SACConfig, step: jax.Array) -> SACState:
             target_critic_params=losses.polyak(agent.target_critic_params, agent.critic_params, cfg.critic_tau),
             target_encoder_params=losses.polyak(agent.target_encoder_params, agent.encoder_params, cfg.encoder_tau))
 
-    return jax.lax.cond(periodic(step, cfg.target_update_period), move, lambda agent: agent, agent)
+    return when(periodic(step, cfg.target_update_period), move, agent)
 
 
 def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
