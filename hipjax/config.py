@@ -141,7 +141,8 @@ class Config:
     warmup_burst: bool = knob(False, "the original's: at loop step warmup_steps, warmup_steps updates at once")
     policy_lag: bool = knob(False, "each update samples the replay as it was before this loop step's transition, "
                             "so the env step and the update are independent and XLA may run them at once; the "
-                            "acting policy then lags the data by one step (docs/speed.md)")
+                            "acting policy then lags the data by one step; measured slower on a 2-core CPU "
+                            "(docs/speed.md)")
     update: str = knob("joint", "per_task: one update per training member per loop step, on its own samples "
                                 "(Algorithm 1); joint: one update on a task-stratified batch", choices=UPDATE_SCHEDULES)
     updates_per_step: int = knob(1, "gradient updates per loop step")
