@@ -89,7 +89,6 @@ def ours(program, key) -> dict:
 
 # -- Brax's SAC, assembled as brax/training/agents/sac/train.py does ---------------------------
 def braxs(program, key) -> dict:
-    from brax.training import acting as brax_acting  # noqa: F401  (the module train.py acts through)
     from brax.training import gradients, replay_buffers
     from brax.training.acme import running_statistics, specs
     from brax.training.agents.sac import losses as sac_losses
