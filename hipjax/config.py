@@ -102,7 +102,7 @@ class SACConfig:
     encoder_tau: float = knob(0.05, "Polyak rate of the target encoder (the original's 0.05)")
     precision: str = knob("f32", "matrix products of every network of the agent (actor, critics, φ, ψ, T, R, q_φ, "
                                  "convs): f32, or bf16 inputs with float32 accumulation, parameters, optimiser and "
-                                 "losses (fast on CPUs with AMX or AVX-512-BF16 and on GPUs; README, Precision)",
+                                 "losses (on the CPUs measured, no faster than f32: README, Precision)",
                           choices=PRECISIONS)
 
     def __post_init__(self):

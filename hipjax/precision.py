@@ -10,7 +10,9 @@ went to a generic path measured at f32 speed (shared/PITFALLS.md). So the VJP he
 both transposes behind an optimisation barrier, which keeps XLA from folding them back into the
 product's dimension numbers, and every product of the backward pass is a plain one.
 `tests/test_precision.py` checks the gradients against float32 and that no bf16 product of the
-compiled update contracts a transposed operand.
+compiled update contracts a transposed operand. Measured on a Xeon with AMX (jaxlib 0.10.2), XLA
+still converts these backward products to float32 before its library fusion, so only the forward
+products run fast there (experiments/results/README.md, Speed, section 6).
 """
 
 from __future__ import annotations
