@@ -1,9 +1,10 @@
 """Issue 16, item 5: the one-step policy lag and per-program XLA options, A/B in one process.
 
 walker_run_v1 SAC, 4 training members, batch 4 x 128, no encoder φ, one seed, K loop steps per
-call (all updates after a warm-up chunk). Four training chunks, compiled ahead of time:
+call (all updates after a warm-up chunk). Five training chunks, compiled ahead of time:
 - plain: the default program;
 - region: the same, compiled with xla_cpu_copy_insertion_use_region_analysis;
+- lag, default copy insertion: `policy_lag=True` compiled without options (what XLA does alone);
 - lag: `policy_lag=True`, compiled with its `Program.chunk_compiler_options()` (region analysis);
 - lag + concurrency scheduler: the same, plus xla_cpu_enable_concurrency_optimized_scheduler.
 Timed in interleaved rounds (`hipjax.bench.interleaved`); each ratio is plain's seconds over the
@@ -51,6 +52,7 @@ def main() -> None:
         "checkpoint_every": args.steps, "warmup_steps": 1, "policy_lag": lag}))
     plain, lagged = build(False), build(True)
     timers = {"plain": chunk_timer(plain, None), "region": chunk_timer(plain, REGION),
+              "lag, default copy insertion": chunk_timer(lagged, None),
               "lag": chunk_timer(lagged, lagged.chunk_compiler_options()),
               "lag + concurrency scheduler": chunk_timer(lagged, {**lagged.chunk_compiler_options(), **CONCURRENCY})}
     samples = bench.interleaved(timers, args.rounds)
