@@ -109,7 +109,7 @@ class Program:
     def chunk_compiler_options(self) -> dict | None:
         """XLA options for this program's training chunk only, not process-wide. With policy_lag
         the update reads the replay that the loop step then writes, and XLA's default copy
-        insertion copied the whole buffer every loop step for it (2x the step); its region
+        insertion copied the whole buffer every loop step for it (2.8x the step); its region
         analysis orders the reads before the write instead (docs/speed.md)."""
         if self.config.policy_lag and jax.default_backend() == "cpu":
             return {"xla_cpu_copy_insertion_use_region_analysis": True}

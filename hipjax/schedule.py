@@ -16,9 +16,8 @@ def periodic(step: jax.Array, period: int) -> jax.Array | bool:
     program's loop step, shared by all seeds, so a `lax.cond` on this stays a real branch under
     the seed vmap; a per-seed counter would be batched and make XLA run both branches. With
     period 1 every step is one: the Python `True`, so `when` and `cond_or_zero_metrics` call
-    the step directly and XLA gets no cond to keep. (A probe put an always-taken cond at ~10%
-    of a width-256 SAC update; the split beside Brax did not confirm it: experiments/results/
-    README.md, Speed, section 6.)"""
+    the step directly and XLA gets no cond to keep (no speed-up measured beside Brax:
+    experiments/results/README.md, Speed, section 6)."""
     chex.assert_shape(step, ())
     if period == 1:
         return True
