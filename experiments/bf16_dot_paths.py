@@ -25,20 +25,11 @@ import jax.numpy as jnp
 import hipjax
 from hipjax import bench, trainer
 from hipjax.bench import measure, timing
-from hipjax.bench.precision import ORIGINAL_SCHEDULE
-from hipjax.precision import materialised_transpose
+from hipjax.bench.precision import LAYOUTS, ORIGINAL_SCHEDULE, _operands
 
 ROWS = 128
 DOT_ONLY = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}
 dot = lambda a, b: jax.lax.dot_general(a, b, (((1,), (0,)), ((), ())), preferred_element_type=jnp.float32)
-# (x [N, W], w [W, W], g [N, W]) -> a product in one of the layouts autodiff makes
-LAYOUTS = {
-    "x @ w": lambda x, w, g: dot(x, w),
-    "x.T @ g": lambda x, w, g: dot(x.T, g),
-    "g @ w.T": lambda x, w, g: dot(g, w.T),
-    "x.T @ g, transpose materialised": lambda x, w, g: dot(materialised_transpose(x), g),
-    "g @ w.T, transpose materialised": lambda x, w, g: dot(g, materialised_transpose(w)),
-}
 
 
 def library_operand_dtypes(hlo: str) -> list[str]:
@@ -59,7 +50,7 @@ def product_timer(layout, width, dtype, options):
         # Each product reads an input perturbed by the loop index, so none is hoisted.
         def body(acc, i):
             shift = i.astype(dtype) * jnp.asarray(1e-3, dtype)
-            return acc + jax.nn.relu(LAYOUTS[layout](x + shift, w, g + shift)).sum(), None
+            return acc + jax.nn.relu(dot(*_operands(layout, x + shift, w, g + shift))).sum(), None
         return jax.lax.scan(body, acc, jnp.arange(r))[0]
 
     compiled = jax.jit(run).lower(jnp.zeros(())).compile(compiler_options=options)
