@@ -100,6 +100,10 @@ class SACConfig:
     encoder_hidden: tuple[int, ...] = knob((256,), "hidden widths of the encoder φ")
     latent_dim: int = knob(50, "size of the latent state z = φ(o)")
     encoder_tau: float = knob(0.05, "Polyak rate of the target encoder (the original's 0.05)")
+    update_order: str = knob("sequential", "what the actor and temperature step reads: sequential = the critic and "
+                                           "encoder just stepped (the original's order); parallel = the parameters "
+                                           "before the critic step, so the steps are independent (Brax's order; "
+                                           "README, Speed)", choices=("sequential", "parallel"))
     precision: str = knob("f32", "matrix products of every network of the agent (actor, critics, φ, ψ, T, R, q_φ, "
                                  "convs): f32, or bf16 inputs with float32 accumulation, parameters, optimiser and "
                                  "losses (on the CPUs measured, no faster than f32: README, Precision)",

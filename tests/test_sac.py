@@ -197,6 +197,59 @@ def test_period_one_steps_without_a_cond_and_computes_what_the_taken_cond_does(a
     jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), direct, taken)
 
 
+def test_the_parallel_order_steps_the_actor_on_the_critic_before_its_step(agent, update, batch):
+    """update_order=parallel (Brax's): the critic steps as in the original's order, and the actor
+    and temperature take the step they would take on the agent before the critic's step."""
+    parallel = dataclasses.replace(CFG, update_order="parallel")
+    key = jax.random.PRNGKey(7)
+    step = jnp.int32(0)                                   # an actor step of CFG
+    got, _ = jax.jit(lambda a: sac.update(a, parallel, batch, key, step))(agent)
+    sequential, _ = update(agent, batch, key, 0)
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
+    _, actor_key = jax.random.split(key)
+    alone, _ = jax.jit(lambda a: sac.actor_and_alpha_step(a, parallel, sac.actor_features(a, parallel, flat.obs),
+                                                          actor_key, step))(agent)
+    close = lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+    jax.tree.map(close, (got.critic_params, got.critic_opt_state), (sequential.critic_params,
+                                                                    sequential.critic_opt_state))
+    jax.tree.map(close, (got.actor_params, got.actor_opt_state, got.log_alpha),
+                 (alone.actor_params, alone.actor_opt_state, alone.log_alpha))
+    assert not _tree_equal(sequential.actor_params, alone.actor_params)   # the orders differ
+
+
+def test_in_the_parallel_order_no_agents_actor_step_waits_for_its_critic_step():
+    """For every algorithm: with update_order=parallel, the new actor and temperature do not read
+    the critic's optimiser state (the critic step's only input of its own), so the actor's
+    gradient need not wait for the critic's step; in the original's order they do read it."""
+    from jax._src.interpreters import partial_eval as pe
+
+    from hipjax import algorithms, presets
+    from hipjax.bench.measure import random_batch as bench_batch
+
+    env = algorithms.EnvSpec((5,), jnp.float32, 1, 500)
+    members = (1, 2, 5, 6)
+    for algo in algorithms.ALGOS:
+        reads = {}
+        for order in ("sequential", "parallel"):
+            cfg = presets.preset("cpu", env="cartpole_swingup_v0", algo=algo, **{"sac.update_order": order})
+            built = algorithms.make(cfg, env, members)
+            agent = jax.eval_shape(built.init, jax.random.PRNGKey(0))
+            def make_batch():
+                b = bench_batch(jax.random.PRNGKey(0), (4, 8), jax.ShapeDtypeStruct((5,), jnp.float32), 1, members)
+                return built.random_batch(jax.random.PRNGKey(1), b) if built.random_batch else b
+            batch = jax.eval_shape(make_batch)
+            sac_of = lambda a: a if isinstance(a, sac.SACState) else getattr(a, "sac", None) or a.tasks
+            actor_of = lambda a: (sac_of(a).actor_params, sac_of(a).log_alpha)
+            closed = jax.make_jaxpr(lambda a, b: actor_of(built.update(a, b, jax.random.PRNGKey(2), jnp.int32(0))[0]))(
+                agent, batch)
+            _, used = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars))
+            inputs = jax.tree_util.tree_flatten_with_path(agent)[0]       # the agent's leaves come first
+            reads[order] = {jax.tree_util.keystr(path) for (path, _), u in zip(inputs, used) if u}
+        critic_state = lambda names: {n for n in names if "critic_opt_state" in n}
+        assert critic_state(reads["sequential"]), algo
+        assert not critic_state(reads["parallel"]), (algo, sorted(critic_state(reads["parallel"])))
+
+
 def test_target_moves_only_on_target_steps(agent, update, batch):
     key = jax.random.PRNGKey(4)
     still, _ = update(agent, batch, key, 2)

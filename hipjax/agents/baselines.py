@@ -93,10 +93,11 @@ class GradientCombinedSAC:
             (s.critic_params, s.encoder_params), batch, jax.random.split(k_critic, t))
         (g_critic, g_encoder), critic_weights, critic_metrics = self.combine(
             grads, critic_losses, agent.critic_weights, k_comb_critic, last_shared=lambda g: g[0])
-        s = sac.apply_critic_grads(s, cfg, g_critic, g_encoder)
+        stepped = sac.apply_critic_grads(s, cfg, g_critic, g_encoder)
 
-        s, actor_weights, actor_metrics = self._actor_and_alpha_step(
-            s, agent.actor_weights, sac.actor_features(s, cfg, batch.obs), k_actor, k_comb_actor, step)
+        s, (actor_weights, actor_metrics) = sac.actor_step_in_order(
+            s, stepped, cfg, lambda s: self._actor_and_alpha_step(
+                s, agent.actor_weights, sac.actor_features(s, cfg, batch.obs), k_actor, k_comb_actor, step))
         s = sac.target_step(s, cfg, step)
         metrics = {"critic_loss": jnp.mean(critic_losses), "q_mean": jnp.mean(q_means),
                    "alpha": jnp.exp(s.log_alpha), **actor_metrics,
@@ -106,7 +107,8 @@ class GradientCombinedSAC:
 
     def _actor_and_alpha_step(self, s: sac.SACState, weights, features: jax.Array, key: jax.Array,
                               comb_key: jax.Array, step: jax.Array):
-        """As `sac.actor_and_alpha_step`, with the actor gradient combined across tasks."""
+        """As `sac.actor_and_alpha_step`, with the actor gradient combined across tasks; returns
+        (agent, (weights, metrics))."""
         cfg = self.cfg
         keys = jax.random.split(key, features.shape[0])
 
@@ -122,7 +124,7 @@ class GradientCombinedSAC:
             return (sac.apply_actor_and_alpha_grads(s, cfg, grad, log_prob), new_weights), metrics
 
         (s, weights), metrics = sac.on_actor_steps(step, cfg, learn, (s, weights))
-        return s, weights, metrics
+        return s, (weights, metrics)
 
 
 def algorithm(config: Config, env, train_members, combiner: str) -> Algorithm:

@@ -183,7 +183,7 @@ class Distral:
         k_critic, k_actor = jax.random.split(key)
         (critic_loss, q_mean), (g_critic, g_encoder) = jax.value_and_grad(self.critic_loss_fn, has_aux=True)(
             (s.critic_params, s.encoder_params), s, central_params, row, k_critic)
-        s = sac.apply_critic_grads(s, cfg, g_critic, g_encoder)
+        before, s = s, sac.apply_critic_grads(s, cfg, g_critic, g_encoder)
 
         distill_loss, distill_grad = jax.value_and_grad(self.distill_loss_fn)(central_params, s, row.obs)
 
@@ -193,7 +193,8 @@ class Distral:
             return (sac.apply_actor_and_alpha_grads(s, cfg, g, log_prob),
                     sac.actor_metrics(actor_loss, s.log_alpha, log_prob, -float(self.action_size)))
 
-        s, actor_metrics = sac.on_actor_steps(step, cfg, learn, s)
+        s, actor_metrics = sac.actor_step_in_order(before, s, cfg,
+                                                   lambda s: sac.on_actor_steps(step, cfg, learn, s))
         s = sac.target_step(s, cfg, step)
         out = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(s.log_alpha),
                "distill_loss": distill_loss, **actor_metrics}

@@ -270,8 +270,9 @@ class HiPBMDP:
         sac_state, critic_loss, q_mean = sac.critic_step(
             agent.sac, self.sac_cfg, flat.obs, flat.action, flat.reward, flat.terminated, flat.next_obs,
             k_critic, context=theta, next_context=theta)
-        sac_state, actor_metrics = sac.actor_and_alpha_step(
-            sac_state, self.sac_cfg, sac.actor_features(sac_state, self.sac_cfg, flat.obs, theta), k_actor, step)
+        sac_state, actor_metrics = sac.actor_step_in_order(agent.sac, sac_state, self.sac_cfg, lambda s: (
+            sac.actor_and_alpha_step(s, self.sac_cfg, sac.actor_features(s, self.sac_cfg, flat.obs, theta),
+                                     k_actor, step)))
         sac_state = sac.target_step(sac_state, self.sac_cfg, step)
         agent, model_metrics = self.model_step(agent.replace(sac=sac_state), batch, k_model)
         metrics = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(agent.sac.log_alpha),

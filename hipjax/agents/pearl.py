@@ -284,8 +284,8 @@ class PEARL:
                                                           agent.context_params)
         dynamics_params, model_opt_state = gradient_step(self.model_opt, g_dynamics, agent.model_opt_state,
                                                          agent.dynamics_params)
-        sac_state, actor_metrics = sac.actor_and_alpha_step(
-            sac_state, self.sac_cfg, self.actor_features(batch.rl, z), k_actor, step)
+        sac_state, actor_metrics = sac.actor_step_in_order(agent.sac, sac_state, self.sac_cfg, lambda s: (
+            sac.actor_and_alpha_step(s, self.sac_cfg, self.actor_features(batch.rl, z), k_actor, step)))
         sac_state = sac.target_step(sac_state, self.sac_cfg, step)
         agent = PEARLState(sac=sac_state, context_params=context_params, context_opt_state=context_opt_state,
                            dynamics_params=dynamics_params, model_opt_state=model_opt_state)

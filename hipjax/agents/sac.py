@@ -240,6 +240,17 @@ def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array, k
     return on_actor_steps(step, cfg, learn, agent)
 
 
+def actor_step_in_order(before: SACState, after_critic: SACState, cfg: SACConfig,
+                        actor_step: Callable[[SACState], tuple[SACState, Any]]) -> tuple[SACState, Any]:
+    """`actor_step(agent) -> (agent, aux)` on the agent `cfg.update_order` says it reads: the one
+    after the critic step (sequential, the original's) or the one before it (parallel, Brax's,
+    which frees the actor's gradient from waiting for the critic's). Returns `after_critic` with
+    the actor and temperature that step produced."""
+    stepped, aux = actor_step(after_critic if cfg.update_order == "sequential" else before)
+    return after_critic.replace(actor_params=stepped.actor_params, actor_opt_state=stepped.actor_opt_state,
+                                log_alpha=stepped.log_alpha, alpha_opt_state=stepped.alpha_opt_state), aux
+
+
 def target_step(agent: SACState, cfg: SACConfig, step: jax.Array) -> SACState:
     """Polyak-average the target critic (τ = critic_tau) and target encoder (τ = encoder_tau)
     towards the online ones on target steps."""
@@ -253,16 +264,16 @@ def target_step(agent: SACState, cfg: SACConfig, step: jax.Array) -> SACState:
 
 def update(agent: SACState, cfg: SACConfig, batch: Transition, key: jax.Array,
            step: jax.Array) -> tuple[SACState, dict]:
-    """Critic step, then (on periodic loop steps) actor + temperature and target steps, in the
-    original's order: the actor sees the critic just updated. Batch leaves are [T, B, ...];
-    `step` is the loop step (int32 scalar; the original's `step % actor_update_freq`)."""
+    """Critic step, then (on periodic loop steps) actor + temperature and target steps; the actor
+    reads the critic of `cfg.update_order`. Batch leaves are [T, B, ...]; `step` is the loop step
+    (int32 scalar; the original's `step % actor_update_freq`)."""
     check_update_batch(batch)
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
     critic_key, actor_key = jax.random.split(key)
-    agent, critic_loss, q_mean = critic_step(agent, cfg, flat.obs, flat.action, flat.reward, flat.terminated,
-                                             flat.next_obs, critic_key)
-    agent, actor_step_metrics = actor_and_alpha_step(agent, cfg, actor_features(agent, cfg, flat.obs),
-                                                     actor_key, step)
+    stepped, critic_loss, q_mean = critic_step(agent, cfg, flat.obs, flat.action, flat.reward, flat.terminated,
+                                               flat.next_obs, critic_key)
+    agent, actor_step_metrics = actor_step_in_order(agent, stepped, cfg, lambda a: actor_and_alpha_step(
+        a, cfg, actor_features(a, cfg, flat.obs), actor_key, step))
     agent = target_step(agent, cfg, step)
     metrics = {"critic_loss": critic_loss, "q_mean": q_mean, "alpha": jnp.exp(agent.log_alpha),
                **actor_step_metrics}

@@ -1,9 +1,9 @@
-"""Tabulates an `experiments/precision_parity.sh` run: per algorithm, float32 against bf16 at every
-evaluation, per split as mean ± standard error over seeds and seed by seed, the difference of
-the means against its standard error, parameters, gradient steps and wall-clock; copies the raw
-files and the curves into experiments/results/precision_<env>/.
+"""Tabulates an `experiments/parity.sh` run: per algorithm, the knob's second value against its
+first at every evaluation, per split as mean ± standard error over seeds and seed by seed, the
+difference of the means against its standard error, parameters, gradient steps and wall-clock;
+copies the raw files and the curves into experiments/results/<the run's folder name>/.
 
-    python experiments/report_precision.py runs/precision_cartpole_swingup_v0
+    python experiments/report_parity.py runs/update_order_cartpole_swingup_v0
 """
 
 import json
@@ -33,33 +33,40 @@ def _gradient_steps(run):
 
 
 def main(root: str) -> None:
-    env = os.path.basename(os.path.normpath(root)).removeprefix("precision_")
-    out = os.path.join("experiments", "results", f"precision_{env}")
+    name = os.path.basename(os.path.normpath(root))
+    spec_file = os.path.join(root, "parity.json")
+    # Runs from before parity.json (the precision runs, made at c295c8a) compared sac.precision.
+    spec = json.load(open(spec_file)) if os.path.exists(spec_file) else {
+        "knob": "sac.precision", "values": ["f32", "bf16"], "env": name.removeprefix("precision_"),
+        "command": "experiments/precision_parity.sh"}
+    knob, (first, second), env = spec["knob"], spec["values"], spec["env"]
+    out = os.path.join("experiments", "results", name)
     os.makedirs(out, exist_ok=True)
     wall = dict(line.split()[0:2] for line in open(os.path.join(root, "wall_clock.txt"))) \
         if os.path.exists(os.path.join(root, "wall_clock.txt")) else {}
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    lines = [f"# {env}: bf16 against float32 (`sac.precision`)", "",
-             f"Made by `python experiments/report_precision.py {root}` at commit {commit} from the runs of "
-             "`experiments/precision_parity.sh` (their configs are copied beside this file). Deterministic "
+    lines = [f"# {env}: {second} against {first} (`{knob}`)", "",
+             f"Made by `python experiments/report_parity.py {root}` at commit {commit} from the runs of "
+             f"`{spec['command']}`" + (f" at commit {spec['commit']}" if "commit" in spec else "")
+             + " (their configs are copied beside this file). Deterministic "
              "policy, 2 episodes per member; mean ± standard error over seeds, members averaged per seed; "
-             "held-out members zero-shot. Δ = bf16 − f32 of the means, in units of the standard error of "
-             "that difference (√(se₁² + se₂²)).", ""]
+             f"held-out members zero-shot. Δ = {second} − {first} of the means, in units of the standard error "
+             "of that difference (√(se₁² + se₂²)).", ""]
     algos = sorted({name.rsplit("-", 1)[0] for name in os.listdir(root) if "-" in name
                     and os.path.isdir(os.path.join(root, name))})
     for algo in algos:
-        runs = {p: os.path.join(root, f"{algo}-{p}") for p in ("f32", "bf16")}
+        runs = {p: os.path.join(root, f"{algo}-{p}") for p in (first, second)}
         if not all(os.path.exists(os.path.join(r, "eval.jsonl")) for r in runs.values()):
             continue
         evals = {p: _evals(r) for p, r in runs.items()}
         params = {p: json.load(open(os.path.join(r, "parameters.json")))["total"] for p, r in runs.items()}
         lines += [f"## {algo}", "",
-                  "| precision | parameters | gradient steps per seed | wall-clock |", "|---|---:|---:|---:|"]
+                  f"| {knob} | parameters | gradient steps per seed | wall-clock |", "|---|---:|---:|---:|"]
         for p, r in runs.items():
             lines.append(f"| {p} | {params[p]:,} | {_gradient_steps(r):,} | {wall.get(f'{algo}-{p}', '?').split('=')[-1]} s |")
-        lines += ["", "| loop step | split | f32 | bf16 | Δ / se | f32 per seed | bf16 per seed |",
+        lines += ["", f"| loop step | split | {first} | {second} | Δ / se | {first} per seed | {second} per seed |",
                   "|---:|---|---|---|---:|---|---|"]
-        for a, b in zip(evals["f32"], evals["bf16"]):
+        for a, b in zip(evals[first], evals[second]):
             assert a["step"] == b["step"], (a["step"], b["step"])
             for split in SPLITS:
                 x, y = a["split"][split], b["split"][split]
@@ -69,8 +76,8 @@ def main(root: str) -> None:
                 lines.append(f"| {a['step']} | {split} | {x['mean']:.1f} ± {x['stderr']:.1f} | "
                              f"{y['mean']:.1f} ± {y['stderr']:.1f} | {z:+.2f} | {seeds(x)} | {seeds(y)} |")
         last = {p: np.array([evals[p][-1]["split"][s]["mean"] for s in SPLITS]) for p in runs}
-        lines += ["", "Last evaluation, bf16 / f32 of the split means: "
-                  + ", ".join(f"{s} {r:.2f}" for s, r in zip(SPLITS, last["bf16"] / last["f32"])), ""]
+        lines += ["", f"Last evaluation, {second} / {first} of the split means: "
+                  + ", ".join(f"{s} {r:.2f}" for s, r in zip(SPLITS, last[second] / last[first])), ""]
         for p, r in runs.items():
             dest = os.path.join(out, f"{algo}-{p}")
             os.makedirs(dest, exist_ok=True)
