@@ -178,9 +178,10 @@ def main(argv=None) -> int:
                              help="time the program against its ceilings and Brax's SAC (one table, JSON + markdown "
                                   "under experiments/results/bench)")
     _add_train_args(bench_p, defaults, preset, resume=False, helps={
-        "steps": "loop steps of one timed call, the bench's chunk (default: the config's chunk_steps)",
+        "steps": "loop steps of one timed call, the bench's chunk (default: the config's chunk_steps; --quick: 500)",
         "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8"})
-    bench_p.add_argument("--quick", action="store_true", help="2 repeats and seeds rows 1 and 2 only")
+    bench_p.add_argument("--quick", action="store_true", help="2 repeats, K = 500 loop steps, seeds rows 1 and 2, no sweep or devices rows "
+                              "(~10 minutes on 2 cores)")
     bench_p.add_argument("--no_peer", action="store_true", help="skip the Brax SAC peer")
     bench_p.add_argument("--repeats", type=int, default=None,
                          help="interleaved rounds of timed calls (default: 5, --quick: 2; the seeds rows at most 3)")

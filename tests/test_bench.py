@@ -26,7 +26,7 @@ UNMEASURED = ("peer", "speed, devices 2 / 1")     # --no_peer; devices only outs
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     lines = []
-    record = bench.run(TINY, steps=20, quick=True, peer=False, out_dir=str(out),
+    record = bench.run(TINY, steps=20, quick=True, peer=False, out_dir=str(out), sweep_row=True,
                        command="python -m hipjax bench --env cartpole_swingup_v0 --quick", log=lines.append)
     return record, out, "\n".join(lines)
 
@@ -55,6 +55,7 @@ def test_every_row_is_measured_and_printed(result):
     assert len(rows["sweep"]["over_seeds"]) == len(rows["seeds"][1]["seconds"])
     assert len(rows["program"]["seconds"]) == record["repeats"] == 2
     assert rows["program_peer_schedule"]["updates_per_s"] > 0
+    assert rows["program_peer_schedule"]["changes"]["sac.update_order"] == "parallel"   # Brax's algorithm
     assert record["loop_steps"] == 20 and record["members"] == 4
 
 

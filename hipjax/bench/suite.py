@@ -31,23 +31,28 @@ from hipjax.program import Program
 
 SEED_COUNTS = (1, 2, 4, 8)
 QUICK_SEED_COUNTS = (1, 2)
+QUICK_STEPS = 500          # --quick's K unless --steps is given: half the rounds' time
 DEFAULT_OUT = os.path.join("experiments", "results", "bench")
 # Forced host devices are threads of one process on the same cores: no hardware is added.
 DEVICES_NOTE = ("host devices share this machine's {cores} cores, so the ratio says how well two device programs "
                 "use them against one program's own threads, not what more hardware would give")
 TARGETS = {"efficiency": 0.85, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
+PEER_SCHEDULE = {"sac.actor_update_period": 1, "sac.target_update_period": 1, "sac.update_order": "parallel"}
 
 
 def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: bool = True,
         repeats: int | None = None, out_dir: str | None = DEFAULT_OUT, command: str | None = None,
         program: Program | None = None, seed_counts: tuple[int, ...] | None = None,
-        log: Callable[[str], None] | None = print) -> dict:
+        sweep_row: bool | None = None, log: Callable[[str], None] | None = print) -> dict:
     """Runs every row in this process and returns the record (also written under `out_dir`
     as <env>-<algo>.json/.md unless out_dir is None). `program` may be a Program built with
-    `bench_config(config, steps)` to reuse its family."""
+    `bench_config(config, steps)` to reuse its family. `quick` is 2 rounds at K = QUICK_STEPS
+    (unless `steps`), seeds rows 1 and 2, and no sweep or devices rows; `sweep_row` overrides
+    whether the sweep row runs."""
     from hipjax import trainer
 
-    cfg = bench_config(config, steps)
+    cfg = bench_config(config, steps or (QUICK_STEPS if quick else None))
+    sweep_row = (not quick) if sweep_row is None else sweep_row
     repeats = int(repeats or (2 if quick else 5))
     if repeats < 1:
         raise ConfigError(f"--repeats must be >= 1, got {repeats}")
@@ -89,13 +94,13 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     timers = {"simulation": simulation_timer(program, k, k_sim)}
     timers["update"], upd_info = update_timer(program, k * u, k_upd)
     timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=True)
-    # Brax's SAC steps its actor, temperature and target on every update; the paper's schedule
-    # (ours by default) every second loop step. The same program at Brax's schedule makes the
-    # work equal in the FLOPs too, so the peer ratio is reported both ways.
+    # Brax's SAC steps its actor, temperature and target on every update, all three from the
+    # parameters before the update; the paper's schedule (ours by default) every second loop
+    # step, the actor after the critic. The same program at Brax's schedule and order is Brax's
+    # algorithm, equal in the FLOPs too, so the peer ratio is reported both ways.
     schedule_program = None
-    if cfg.algo == "sac" and (cfg.sac.actor_update_period, cfg.sac.target_update_period) != (1, 1):
-        schedule_program = Program(config_lib.replace(
-            cfg, **{"sac.actor_update_period": 1, "sac.target_update_period": 1}), fam)
+    if cfg.algo == "sac" and any(config_lib.get(cfg, name) != v for name, v in PEER_SCHEDULE.items()):
+        schedule_program = Program(config_lib.replace(cfg, **PEER_SCHEDULE), fam)
         timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False)
     phase("compile")
     say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
@@ -126,7 +131,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     upd = {"updates_per_s": k * u / min(samples["update"]), "seconds": samples["update"], **upd_info,
            "kernel_shapes": [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]}
     prog = {**program_rates(program, samples["program"]), **compile_times}
-    peer_schedule = program_rates(schedule_program, samples[programs[1]]) if schedule_program else None
+    peer_schedule = ({**program_rates(schedule_program, samples[programs[1]]), "changes": PEER_SCHEDULE}
+                     if schedule_program else None)
     del schedule_program
 
     # Seeds rows in interleaved rounds too, so per-seed costs are compared at one machine speed.
@@ -140,7 +146,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # A sweep of as many values as a seeds row (up to 4, to keep the bench's time), one seed each:
     # the same number of runs.
     points = max(n for n in seed_counts if n <= 4)
-    if points > 1:
+    if sweep_row and points > 1:
         say(f"  compiling the chunk of a {points}-value sweep ...")
         seed_programs["sweep"] = Program(scale.sweep_config(cfg, points), fam)
         seed_timers["sweep"], seed_compile["sweep"] = program_timer(seed_programs["sweep"], k_seeds,
@@ -220,7 +226,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     if peer_schedule is not None:
         table.append(_row(
             "program, peer schedule", peer_schedule["env_steps_per_s"], "env-steps/s",
-            "train_chunk with actor, temperature and target stepped every update as Brax's SAC does"
+            "train_chunk with actor, temperature and target stepped every update, all from the parameters "
+            "before it (sac.update_order=parallel), as Brax's SAC does"
             + (f"; program/peer = {schedule_ratio:.2f}, median of {len(schedule_pairs)} epoch pairs "
                f"({_span(schedule_pairs)})" if schedule_ratio else "")))
     table += [
