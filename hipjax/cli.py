@@ -180,7 +180,8 @@ def main(argv=None) -> int:
     _add_train_args(bench_p, defaults, preset, resume=False, helps={
         "steps": "loop steps of one timed call, the bench's chunk (default: the config's chunk_steps; --quick: 500)",
         "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8"})
-    bench_p.add_argument("--quick", action="store_true", help="2 repeats, K = 500 loop steps, seeds rows 1 and 2, no sweep or devices rows "
+    bench_p.add_argument("--quick", action="store_true",
+                         help="2 repeats, K = 500 loop steps, seeds rows 1 and 2, no sweep or devices rows "
                               "(~10 minutes on 2 cores)")
     bench_p.add_argument("--no_peer", action="store_true", help="skip the Brax SAC peer")
     bench_p.add_argument("--repeats", type=int, default=None,
