@@ -39,6 +39,8 @@ def main(root: str) -> None:
     spec = json.load(open(spec_file)) if os.path.exists(spec_file) else {
         "knob": "sac.precision", "values": ["f32", "bf16"], "env": name.removeprefix("precision_"),
         "command": "experiments/precision_parity.sh"}
+    if len(spec["values"]) != 2:
+        raise SystemExit(f"report_parity compares two values of {spec['knob']}; the run has {spec['values']}")
     knob, (first, second), env = spec["knob"], spec["values"], spec["env"]
     out = os.path.join("experiments", "results", name)
     os.makedirs(out, exist_ok=True)
@@ -52,8 +54,9 @@ def main(root: str) -> None:
              "policy, 2 episodes per member; mean ± standard error over seeds, members averaged per seed; "
              f"held-out members zero-shot. Δ = {second} − {first} of the means, in units of the standard error "
              "of that difference (√(se₁² + se₂²)).", ""]
-    algos = sorted({name.rsplit("-", 1)[0] for name in os.listdir(root) if "-" in name
-                    and os.path.isdir(os.path.join(root, name))})
+    suffix = f"-{first}"                               # runs are <algo>-<value>
+    algos = sorted(d[:-len(suffix)] for d in os.listdir(root) if d.endswith(suffix)
+                   and os.path.isdir(os.path.join(root, d)))
     for algo in algos:
         runs = {p: os.path.join(root, f"{algo}-{p}") for p in (first, second)}
         if not all(os.path.exists(os.path.join(r, "eval.jsonl")) for r in runs.values()):
@@ -81,9 +84,9 @@ def main(root: str) -> None:
         for p, r in runs.items():
             dest = os.path.join(out, f"{algo}-{p}")
             os.makedirs(dest, exist_ok=True)
-            for name in KEEP:
-                if os.path.exists(os.path.join(r, name)):
-                    shutil.copy(os.path.join(r, name), dest)
+            for kept in KEEP:
+                if os.path.exists(os.path.join(r, kept)):
+                    shutil.copy(os.path.join(r, kept), dest)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write("\n".join(lines))
     print("\n".join(lines))

@@ -4,9 +4,10 @@ Ours follows the original: the actor and temperature step reads the critic just 
 waits for the critic step. Brax's `sgd_step` computes all three gradients from the old
 parameters, so they are independent. This times, in interleaved rounds, N updates of
 `hipjax.agents.sac.update` against the same update in Brax's order: the actor step reads the
-critic as it was before the critic step. Both run at width W, on a random [4, 128] batch, with
-the actor and target stepped every update (the split's setup, walker_run_v1's sizes). Only the
-order differs; it changes what the actor learns from, so it is a measurement, not an option.
+critic as it was before the critic step (`sac.update_order=parallel`, an option since 2d21d5d;
+the record bench/xeon/update_order_ab.txt was made at a4f2204 with a copy of that update written
+here). Both run at width W, on a random [4, 128] batch, with the actor and target stepped every
+update (the split's setup, walker_run_v1's sizes). Only the order differs.
 
     python experiments/update_order_ab.py [--width 256] [--updates 200] [--rounds 5]
 """
@@ -14,6 +15,7 @@ order differs; it changes what the actor learns from, so it is a measurement, no
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 import jax
@@ -24,18 +26,6 @@ import hipjax
 from hipjax import bench, trainer
 from hipjax.agents import sac
 from hipjax.bench import measure, timing
-
-
-def brax_order(agent, cfg, batch, key, step):
-    """sac.update with the actor and temperature step on the pre-update critic."""
-    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
-    critic_key, actor_key = jax.random.split(key)
-    critic_done, _, _ = sac.critic_step(agent, cfg, flat.obs, flat.action, flat.reward, flat.terminated,
-                                        flat.next_obs, critic_key)
-    actor_done, _ = sac.actor_and_alpha_step(agent, cfg, sac.actor_features(agent, cfg, flat.obs), actor_key, step)
-    agent = critic_done.replace(actor_params=actor_done.actor_params, actor_opt_state=actor_done.actor_opt_state,
-                                log_alpha=actor_done.log_alpha, alpha_opt_state=actor_done.alpha_opt_state)
-    return sac.target_step(agent, cfg, step), {}
 
 
 def main() -> None:
@@ -64,6 +54,8 @@ def main() -> None:
             return agent, key
         return bench.timer(run, (agent, jax.random.PRNGKey(2)))
 
+    parallel = dataclasses.replace(cfg, update_order="parallel")
+    brax_order = lambda agent, _cfg, *rest: sac.update(agent, parallel, *rest)
     samples = bench.interleaved({"original's order": timer_of(sac.update), "Brax's order": timer_of(brax_order)},
                                 args.rounds)
     ratios = [a / b for a, b in zip(samples["original's order"], samples["Brax's order"])]

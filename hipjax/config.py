@@ -103,7 +103,7 @@ class SACConfig:
     update_order: str = knob("sequential", "what the actor and temperature step reads: sequential = the critic and "
                                            "encoder just stepped (the original's order); parallel = the parameters "
                                            "before the critic step, so the steps are independent (Brax's order; "
-                                           "README, Speed)", choices=("sequential", "parallel"))
+                                           "docs/speed.md)", choices=("sequential", "parallel"))
     precision: str = knob("f32", "matrix products of every network of the agent (actor, critics, φ, ψ, T, R, q_φ, "
                                  "convs): f32, or bf16 inputs with float32 accumulation, parameters, optimiser and "
                                  "losses (on the CPUs measured, no faster than f32: README, Precision)",

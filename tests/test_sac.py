@@ -218,9 +218,10 @@ def test_the_parallel_order_steps_the_actor_on_the_critic_before_its_step(agent,
 
 
 def test_in_the_parallel_order_no_agents_actor_step_waits_for_its_critic_step():
-    """For every algorithm: with update_order=parallel, the new actor and temperature do not read
-    the critic's optimiser state (the critic step's only input of its own), so the actor's
-    gradient need not wait for the critic's step; in the original's order they do read it."""
+    """For every algorithm: with update_order=parallel, the new actor and temperature (and
+    Distral's π0) read neither the critic's nor the encoder's optimiser state (the critic step's
+    only inputs of its own), so the actor's gradient need not wait for the critic's step; in the
+    original's order they read the critic's."""
     from jax._src.interpreters import partial_eval as pe
 
     from hipjax import algorithms, presets
@@ -239,14 +240,17 @@ def test_in_the_parallel_order_no_agents_actor_step_waits_for_its_critic_step():
                 return built.random_batch(jax.random.PRNGKey(1), b) if built.random_batch else b
             batch = jax.eval_shape(make_batch)
             sac_of = lambda a: a if isinstance(a, sac.SACState) else getattr(a, "sac", None) or a.tasks
-            actor_of = lambda a: (sac_of(a).actor_params, sac_of(a).log_alpha)
+            # Distral's π0 steps with the task actors, so it belongs to the actor step too.
+            actor_of = lambda a: (sac_of(a).actor_params, sac_of(a).log_alpha, getattr(a, "central_params", ()))
             closed = jax.make_jaxpr(lambda a, b: actor_of(built.update(a, b, jax.random.PRNGKey(2), jnp.int32(0))[0]))(
                 agent, batch)
             _, used = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars))
             inputs = jax.tree_util.tree_flatten_with_path(agent)[0]       # the agent's leaves come first
             reads[order] = {jax.tree_util.keystr(path) for (path, _), u in zip(inputs, used) if u}
-        critic_state = lambda names: {n for n in names if "critic_opt_state" in n}
-        assert critic_state(reads["sequential"]), algo
+        # The critic step's own inputs: the critic's Adam state, and the encoder's (φ steps with
+        # the critic; an agent without φ has no such leaves).
+        critic_state = lambda names: {n for n in names if "critic_opt_state" in n or "encoder_opt_state" in n}
+        assert {n for n in critic_state(reads["sequential"]) if "critic_opt_state" in n}, algo
         assert not critic_state(reads["parallel"]), (algo, sorted(critic_state(reads["parallel"])))
 
 

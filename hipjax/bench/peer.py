@@ -120,6 +120,9 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
             "differences": [
                 f"Brax steps its actor and temperature every update and its target every update; ours every "
                 f"{cfg.sac.actor_update_period} and {cfg.sac.target_update_period}",
+                f"Brax's actor step reads the critic before the update's critic step; ours "
+                f"{'the same' if cfg.sac.update_order == 'parallel' else 'the one just updated'} "
+                f"(sac.update_order={cfg.sac.update_order})",
                 "Brax's auto-reset returns to a cached first state; ours resets afresh",
                 "Brax's SAC samples one replay index set per loop step (all updates), ours per update"],
             "settings": {k_: list(v) if isinstance(v, tuple) else v for k_, v in s.items()}}
