@@ -186,8 +186,8 @@ class Distral:
         before, s = s, sac.apply_critic_grads(s, cfg, g_critic, g_encoder)
 
         # π0 steps with the task actor (mtrl), so it distils the task policy that step reads.
-        distilled = s if cfg.update_order == "sequential" else before
-        distill_loss, distill_grad = jax.value_and_grad(self.distill_loss_fn)(central_params, distilled, row.obs)
+        distill_loss, distill_grad = jax.value_and_grad(self.distill_loss_fn)(
+            central_params, sac.actor_reads(before, s, cfg), row.obs)
 
         def learn(s):
             (actor_loss, log_prob), g = jax.value_and_grad(self.actor_loss_fn, has_aux=True)(

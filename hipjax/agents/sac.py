@@ -240,13 +240,18 @@ def actor_and_alpha_step(agent: SACState, cfg: SACConfig, features: jax.Array, k
     return on_actor_steps(step, cfg, learn, agent)
 
 
+def actor_reads(before: SACState, after_critic: SACState, cfg: SACConfig) -> SACState:
+    """The agent the actor step reads under `cfg.update_order`: the one after the critic step
+    (sequential, the original's) or the one before it (parallel, Brax's, which frees the actor's
+    gradient from waiting for the critic's)."""
+    return after_critic if cfg.update_order == "sequential" else before
+
+
 def actor_step_in_order(before: SACState, after_critic: SACState, cfg: SACConfig,
                         actor_step: Callable[[SACState], tuple[SACState, Any]]) -> tuple[SACState, Any]:
-    """`actor_step(agent) -> (agent, aux)` on the agent `cfg.update_order` says it reads: the one
-    after the critic step (sequential, the original's) or the one before it (parallel, Brax's,
-    which frees the actor's gradient from waiting for the critic's). Returns `after_critic` with
-    the actor and temperature that step produced."""
-    stepped, aux = actor_step(after_critic if cfg.update_order == "sequential" else before)
+    """`actor_step(agent) -> (agent, aux)` on `actor_reads(...)`; returns `after_critic` with the
+    actor and temperature that step produced."""
+    stepped, aux = actor_step(actor_reads(before, after_critic, cfg))
     return after_critic.replace(actor_params=stepped.actor_params, actor_opt_state=stepped.actor_opt_state,
                                 log_alpha=stepped.log_alpha, alpha_opt_state=stepped.alpha_opt_state), aux
 

@@ -100,8 +100,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # step, the actor after the critic. The same program at Brax's schedule and order is Brax's
     # algorithm, equal in the FLOPs too, so the peer ratio is reported both ways.
     schedule_program = None
-    if cfg.algo == "sac" and any(config_lib.get(cfg, name) != v for name, v in PEER_SCHEDULE.items()):
-        schedule_program = Program(config_lib.replace(cfg, **PEER_SCHEDULE), fam)
+    peer_changes = {name: v for name, v in PEER_SCHEDULE.items() if config_lib.get(cfg, name) != v}
+    if cfg.algo == "sac" and peer_changes:
+        schedule_program = Program(config_lib.replace(cfg, **peer_changes), fam)
         timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False)
     phase("compile")
     say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
@@ -133,7 +134,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
            "kernel_shapes": [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]}
     prog = {**program_rates(program, samples["program"]), **compile_times}
     peer_schedule = ({**program_rates(schedule_program, samples[programs[1]]),
-                      "changes": {name: v for name, v in PEER_SCHEDULE.items() if config_lib.get(cfg, name) != v}}
+                      "changes": peer_changes}
                      if schedule_program else None)
     del schedule_program
 
