@@ -69,7 +69,8 @@ def _model_edits_in_code(env) -> list[tuple[str, np.ndarray, np.ndarray]]:
         a, b = getattr(plain, field, None), getattr(env.mj_model, field, None)
         if not isinstance(a, np.ndarray) or not isinstance(b, np.ndarray) or a.shape != b.shape:
             continue
-        if a.dtype.kind not in "fiu":
+        # array_equal first: isclose on every field (textures are megabytes) took 4 s a family.
+        if a.dtype.kind not in "fiu" or np.array_equal(a, b):
             continue
         differ = np.flatnonzero(~np.isclose(a, b, equal_nan=True).reshape(-1))
         if differ.size:

@@ -5,9 +5,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # compile, and XLA's older elemental emitters (instead of its fusion emitters) compile the
 # program's chunk 2.6x faster again (13.6 s against 5.3 s on the tiny cartpole chunk). No test
 # times anything, and every comparison is between programs compiled alike: a test's subprocess
-# takes these flags too (`COMPILE_FLAGS`).
-COMPILE_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + COMPILE_FLAGS).strip()
+# extends this process's XLA_FLAGS.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                           + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
 
 import jax
 import jax.numpy as jnp

@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import COMPILE_FLAGS
 
 import hipjax
 from hipjax import algorithms, distributed, plot, presets, records, sweep, trainer
@@ -166,7 +165,9 @@ DEVICES_SCRIPT = textwrap.dedent("""
 
 @pytest.mark.slow
 def test_two_devices_shard_the_runs_and_compute_what_one_device_does(tmp_path):
-    env = {**os.environ, "XLA_FLAGS": f"{COMPILE_FLAGS} --xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    # The suite's compile flags (conftest) and forced host devices.
+    env = {**os.environ, "XLA_FLAGS": os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2",
+           "JAX_PLATFORMS": "cpu"}
     out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(tmp_path / "run"), os.path.dirname(__file__)],
                          env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -191,7 +192,9 @@ def _two_hosts(run_dir, *flags):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    env = {**os.environ, "XLA_FLAGS": f"{COMPILE_FLAGS} --xla_force_host_platform_device_count=1", "JAX_PLATFORMS": "cpu"}
+    # The suite's compile flags (conftest) and forced host devices.
+    env = {**os.environ, "XLA_FLAGS": os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=1",
+           "JAX_PLATFORMS": "cpu"}
     procs = [subprocess.Popen([sys.executable, "-m", "hipjax", "train", *TINY_FLAGS, *flags, "--out", str(run_dir),
                                "--coordinator", f"127.0.0.1:{port}", "--num_processes", "2", "--process_id", str(i)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
