@@ -164,7 +164,9 @@ def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, 
         xs = jax.random.normal(k_x, (4, rows, din), jnp.float32)
         w = jax.random.normal(k_w, (din, dout), jnp.float32) / math.sqrt(din)
         flops_one = 2.0 * rows * din * dout
-        r = int(min(20_000, max(4, math.ceil(MATMUL_FLOPS_PER_CALL / flops_one))))
+        # Capped for tiny kernels (the tests' width 16), where a call is loop overhead: 2000
+        # products still take ~10 ms, and 20 000 made the ceiling 7 s of the bench test.
+        r = int(min(2_000, max(4, math.ceil(MATMUL_FLOPS_PER_CALL / flops_one))))
 
         @jax.jit
         def run(acc, xs=xs, w=w, r=r):
