@@ -38,9 +38,18 @@ def cond_or_zero_metrics(pred: jax.Array | bool, fn: Callable[..., tuple[Any, di
     is the static `True` of `periodic`)."""
     if pred is True:
         return fn(operand, *args)
+    taken_metrics = []
+
+    def taken(operand, *args):
+        operand, metrics = fn(operand, *args)
+        taken_metrics.append(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), metrics))
+        return operand, metrics
 
     def skip(operand, *args):
-        shapes = jax.eval_shape(fn, operand, *args)[1]
+        # `lax.cond` traces the taken branch first, so its metrics' shapes are known here. A
+        # second trace of `fn` (eval_shape) doubled the tracing of every update, and nested
+        # conds (the program's update around an agent's actor step) compounded it.
+        shapes = taken_metrics[-1] if taken_metrics else jax.eval_shape(fn, operand, *args)[1]
         return operand, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
 
-    return jax.lax.cond(pred, fn, skip, operand, *args)
+    return jax.lax.cond(pred, taken, skip, operand, *args)

@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import norm
 
 from conftest import random_batch
-from hipjax import losses
+from hipjax import losses, schedule
 from hipjax.agents import sac
 from hipjax.config import SACConfig
 from hipjax.networks import MLP, TanhGaussianActor, TwinCritic
@@ -195,6 +195,32 @@ def test_period_one_steps_without_a_cond_and_computes_what_the_taken_cond_does(a
     taken, _ = update(agent, batch, key, 0)          # step 0: CFG's actor and target steps
     assert not _tree_equal(direct.actor_params, agent.actor_params)
     jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), direct, taken)
+
+
+def test_a_cond_with_zero_metrics_traces_its_step_once_and_zeroes_the_metrics_it_skips():
+    """`schedule.cond_or_zero_metrics`: the step runs where the predicate holds, else the operand
+    is kept and the metrics are zeros of the step's structure; the step is traced once (a second
+    trace for the metrics' shapes doubled the update's tracing, four times over when nested)."""
+    traces = []
+
+    def step(x, scale):
+        traces.append(1)
+        return x * scale, {"norm": jnp.sum(x * scale), "count": jnp.ones((2,), jnp.int32)}
+
+    run = jax.jit(lambda pred, x: schedule.cond_or_zero_metrics(pred, step, x, 3.0))
+    x = jnp.arange(4.0)
+    taken, metrics = run(True, x)
+    assert len(traces) == 1
+    np.testing.assert_array_equal(taken, 3.0 * x)
+    assert float(metrics["norm"]) == 18.0 and metrics["count"].tolist() == [1, 1]
+    kept, zeros = run(False, x)
+    np.testing.assert_array_equal(kept, x)
+    assert float(zeros["norm"]) == 0.0 and zeros["count"].tolist() == [0, 0] and zeros["count"].dtype == jnp.int32
+    # Nested, as the program's update around an agent's periodic actor step: still one trace.
+    traces.clear()
+    jax.make_jaxpr(lambda p, q, x: schedule.cond_or_zero_metrics(
+        p, lambda y, s: schedule.cond_or_zero_metrics(q, step, y, s), x, 2.0))(True, True, x)
+    assert len(traces) == 1
 
 
 def test_the_parallel_order_steps_the_actor_on_the_critic_before_its_step(agent, update, batch):
