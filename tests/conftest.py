@@ -1,11 +1,11 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-# Compiles are most of this suite's time. LLVM's optimisation level 0 roughly halves every CPU
-# compile, and XLA's older elemental emitters (instead of its fusion emitters) compile the
-# program's chunk 2.6x faster again (13.6 s against 5.3 s on the tiny cartpole chunk). No test
-# times anything, and every comparison is between programs compiled alike: a test's subprocess
-# extends this process's XLA_FLAGS.
+# Compiles are most of this suite's time. With LLVM's optimisation level 0 and XLA's older
+# elemental emitters (instead of its fusion emitters) the tiny cartpole chunk compiled in 5.4 s,
+# against 9.7 s with level 0 alone and 13.7 s with XLA's defaults (experiments/compile_time.py).
+# No test times anything, and every comparison is between programs compiled alike: a test's
+# subprocess extends this process's XLA_FLAGS.
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                            + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
 
