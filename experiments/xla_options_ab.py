@@ -41,14 +41,38 @@ def parse_variant(text: str) -> tuple[str, dict]:
     return name, parsed
 
 
-def compiled_timer(program, options):
+def build(env: str, width: int, steps: int, **overrides):
+    """The A/B's program: SAC without φ at `width`, one seed, K = `steps` loop steps a chunk, all
+    updates after the first loop step."""
+    return trainer.build(hipjax.replace(hipjax.Config(), **{
+        "env.name": env, "algo": "sac", "sac.encoder": "none", "sac.hidden": (width,) * 2,
+        "chunk_steps": steps, "steps": steps, "eval_every": steps, "checkpoint_every": steps,
+        "warmup_steps": 1, **overrides}))
+
+
+def compiled_timer(program, options, *, evaluation: bool = True):
+    """A timer of the training chunk compiled with `options` (the untimed first call warms up),
+    and the compile seconds of the chunk and, if asked, of the evaluation."""
     state = program.init(jax.random.PRNGKey(0))
     t0 = time.perf_counter()
     chunk = program.train_chunk.lower(state).compile(compiler_options=options)
-    t1 = time.perf_counter()
-    program.evaluate.lower(state).compile(compiler_options=options)
-    compile_s = {"chunk_s": t1 - t0, "evaluation_s": time.perf_counter() - t1}
-    return bench.timer(lambda s: chunk(s)[0], state), compile_s     # the untimed first call warms up
+    compile_s = {"chunk_s": time.perf_counter() - t0}
+    if evaluation:
+        t1 = time.perf_counter()
+        program.evaluate.lower(state).compile(compiler_options=options)
+        compile_s["evaluation_s"] = time.perf_counter() - t1
+    return bench.timer(lambda s: chunk(s)[0], state), compile_s
+
+
+def speedups(samples: dict[str, list[float]], baseline: str, steps: int) -> dict:
+    """Per round, the baseline's seconds over each variant's (> 1: faster), printed with the
+    best ms per loop step."""
+    ms = {n: [1e3 * s / steps for s in v] for n, v in samples.items()}
+    ratios = {n: [b / s for b, s in zip(samples[baseline], v)] for n, v in samples.items()}
+    for name, r in ratios.items():
+        print(f"{name:<30} speed-up median {np.median(r):.3f} ({min(r):.2f}-{max(r):.2f}), "
+              f"best {min(ms[name]):.2f} ms per loop step", flush=True)
+    return {"ms_per_loop_step": ms, f"speedup_over_{baseline.replace(' ', '_')}": ratios}
 
 
 def main() -> None:
@@ -60,10 +84,7 @@ def main() -> None:
     ap.add_argument("--variant", action="append", help="NAME=OPTION:VALUE[,OPTION:VALUE]")
     ap.add_argument("--out", default="experiments/results/bench")
     args = ap.parse_args()
-    program = trainer.build(hipjax.replace(hipjax.Config(), **{
-        "env.name": args.env, "algo": "sac", "sac.encoder": "none", "sac.hidden": (args.width,) * 2,
-        "chunk_steps": args.steps, "steps": args.steps, "eval_every": args.steps,
-        "checkpoint_every": args.steps, "warmup_steps": 1}))
+    program = build(args.env, args.width, args.steps)
     variants = {"default": {}, **dict(parse_variant(v) for v in args.variant or DEFAULT_VARIANTS)}
     timers, compiles = {}, {}
     for name, options in variants.items():
@@ -73,13 +94,7 @@ def main() -> None:
     samples = bench.interleaved(timers, args.rounds)
     record = {"command": "python " + " ".join(sys.argv), "machine": timing.machine_info(), "env": args.env,
               "width": args.width, "K": args.steps, "rounds": args.rounds, "variants": variants,
-              "compile_s": compiles,
-              "ms_per_loop_step": {n: [1e3 * s / args.steps for s in v] for n, v in samples.items()},
-              "speedup_over_default": {n: [d / s for d, s in zip(samples["default"], v)]
-                                       for n, v in samples.items()}}
-    for name, ratios in record["speedup_over_default"].items():
-        print(f"{name:<24} speed-up median {np.median(ratios):.3f} ({min(ratios):.2f}-{max(ratios):.2f}), "
-              f"best {min(record['ms_per_loop_step'][name]):.2f} ms per loop step", flush=True)
+              "compile_s": compiles, **speedups(samples, "default", args.steps)}
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, f"xla_options-{args.env}-w{args.width}.json"), "w") as f:
         json.dump(record, f, indent=1)
