@@ -36,7 +36,10 @@ def parse_variant(text: str) -> tuple[str, dict]:
     name, _, options = text.partition("=")
     parsed = {}
     for item in options.split(","):
-        option, _, value = item.partition(":")
+        option, colon, value = item.partition(":")
+        if not (name and option and colon):
+            raise SystemExit(f"--variant {text!r}: expected NAME=OPTION:VALUE[,OPTION:VALUE], "
+                             "e.g. 'region=xla_cpu_copy_insertion_use_region_analysis:true'")
         parsed[option] = {"true": True, "false": False}.get(value.lower(), value)
     return name, parsed
 
