@@ -87,8 +87,8 @@ def main() -> None:
     ap.add_argument("--variant", action="append", help="NAME=OPTION:VALUE[,OPTION:VALUE]")
     ap.add_argument("--out", default="experiments/results/bench")
     args = ap.parse_args()
-    program = build(args.env, args.width, args.steps)
     variants = {"default": {}, **dict(parse_variant(v) for v in args.variant or DEFAULT_VARIANTS)}
+    program = build(args.env, args.width, args.steps)
     timers, compiles = {}, {}
     for name, options in variants.items():
         timers[name], compiles[name] = compiled_timer(program, options or None)
