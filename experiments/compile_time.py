@@ -19,6 +19,8 @@ import os
 import subprocess
 import sys
 
+from hipjax.bench import timing
+
 CHILD = """
 import json, os, sys, time
 sys.path.insert(0, os.path.join(sys.argv[1], "tests"))
@@ -46,9 +48,6 @@ def main() -> None:
     ap.add_argument("flag_sets", nargs="*", default=DEFAULT_FLAG_SETS)
     ap.add_argument("--out")
     args = ap.parse_args()
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from hipjax.bench import timing
-
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     record = {"command": "python " + " ".join(sys.argv), "machine": timing.machine_info(), "runs": []}
     for flags in args.flag_sets:

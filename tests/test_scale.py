@@ -163,11 +163,16 @@ DEVICES_SCRIPT = textwrap.dedent("""
 """)
 
 
+def _forced_host_devices(n: int) -> dict:
+    """A subprocess's environment: the suite's compile flags (conftest's XLA_FLAGS) and n forced
+    CPU devices."""
+    return {**os.environ, "XLA_FLAGS": f"{os.environ['XLA_FLAGS']} --xla_force_host_platform_device_count={n}",
+            "JAX_PLATFORMS": "cpu"}
+
+
 @pytest.mark.slow
 def test_two_devices_shard_the_runs_and_compute_what_one_device_does(tmp_path):
-    # The suite's compile flags (conftest) and forced host devices.
-    env = {**os.environ, "XLA_FLAGS": os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2",
-           "JAX_PLATFORMS": "cpu"}
+    env = _forced_host_devices(2)
     out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(tmp_path / "run"), os.path.dirname(__file__)],
                          env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -192,9 +197,7 @@ def _two_hosts(run_dir, *flags):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    # The suite's compile flags (conftest) and forced host devices.
-    env = {**os.environ, "XLA_FLAGS": os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=1",
-           "JAX_PLATFORMS": "cpu"}
+    env = _forced_host_devices(1)
     procs = [subprocess.Popen([sys.executable, "-m", "hipjax", "train", *TINY_FLAGS, *flags, "--out", str(run_dir),
                                "--coordinator", f"127.0.0.1:{port}", "--num_processes", "2", "--process_id", str(i)],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]

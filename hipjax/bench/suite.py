@@ -47,9 +47,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     """Runs every row in this process and returns the record (also written under `out_dir`
     as <env>-<algo>.json/.md unless out_dir is None). `program` may be a Program built with
     `bench_config(config, steps or QUICK_STEPS)` (`--quick`; else `steps`) to reuse its family.
-    `quick` is 2 rounds at K = QUICK_STEPS
-    (unless `steps`), seeds rows 1 and 2, and no sweep or devices rows; `sweep_row` overrides
-    whether the sweep row runs."""
+    `quick` is 2 rounds at K = QUICK_STEPS (unless `steps`), seeds rows 1 and 2, and no sweep or
+    devices rows; `sweep_row` overrides whether the sweep row runs."""
     from hipjax import trainer
 
     cfg = bench_config(config, steps or (QUICK_STEPS if quick else None))
@@ -133,8 +132,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     upd = {"updates_per_s": k * u / min(samples["update"]), "seconds": samples["update"], **upd_info,
            "kernel_shapes": [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]}
     prog = {**program_rates(program, samples["program"]), **compile_times}
-    peer_schedule = ({**program_rates(schedule_program, samples[programs[1]]),
-                      "changes": peer_changes}
+    peer_schedule = ({**program_rates(schedule_program, samples[programs[1]]), "changes": peer_changes}
                      if schedule_program else None)
     del schedule_program
 
