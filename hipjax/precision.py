@@ -42,9 +42,18 @@ def _plain_dot(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def materialised_transpose(a: jax.Array) -> jax.Array:
-    """a with its last two axes swapped, computed as an array of its own: the barrier keeps XLA
-    from folding the transpose into the next product's dimension numbers."""
-    return jax.lax.optimization_barrier(jnp.swapaxes(a, -1, -2))
+    """a with its last two axes swapped, computed as a row-major array of its own.
+
+    The barrier keeps XLA from folding the transpose into the next product's dimension numbers.
+    It holds the transpose flattened: a barrier on the [.., M, K] transpose itself carries the
+    transpose's column-major layout into the product, and XLA's CPU operand upcaster, which runs
+    before layout assignment, reads that layout, rules the product out of its bf16 library path and
+    converts both operands to float32 (measured on a Xeon with AMX, jaxlib 0.10.2: the backward
+    products then ran at float32's speed or below). Reshaped back from one flat axis, the operand is
+    row-major when the upcaster sees it."""
+    *batch, m, k = a.shape
+    flat = jax.lax.optimization_barrier(jnp.swapaxes(a, -1, -2).reshape(-1))
+    return flat.reshape(*batch, k, m)
 
 
 def bf16_matmul(x: jax.Array, w: jax.Array) -> jax.Array:

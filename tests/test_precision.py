@@ -38,8 +38,8 @@ def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products
         bf16_matmul(x.astype(jnp.bfloat16), w)
 
 
-def _mlp_loss(precision):
-    mlp = networks.MLP((64, 64), 3, precision=precision)
+def _mlp_loss(precision, outputs=3):
+    mlp = networks.MLP((64, 64), outputs, precision=precision)
 
     def loss(params, x, y):
         return jnp.mean((mlp.apply(params, x) - y) ** 2)
@@ -104,6 +104,50 @@ def test_the_bf16_backward_pass_is_made_of_plain_products(seeds):
         if not dots:
             pytest.skip("this backend rewrote every product into a library call; no dot left to read")
         assert any(map(_transposed, dots)) == want_transposed, (precision, dots)
+
+
+def _dot_operand_dtypes(hlo: str) -> list[tuple[str, str]]:
+    """The (lhs, rhs) dtypes of every dot in optimised HLO, fused ones included: "f32" for a bf16
+    product means XLA converted its inputs to float32 ahead of it."""
+    dtypes = {m.group(1): m.group(2) for m in re.finditer(r"%(\S+) = (\w+)\[", hlo)}
+    return [tuple(dtypes.get(a.strip().lstrip("%"), "?") for a in m.group(1).split(","))
+            for m in re.finditer(r" dot\(([^)]*)\)", hlo)]
+
+
+def _barrier_on_the_transpose(a):
+    """The materialised transpose as it was first written (the barrier holds the transposed array)."""
+    return jax.lax.optimization_barrier(jnp.swapaxes(a, -1, -2))
+
+
+@pytest.mark.parametrize("seeds", [None, 2])
+def test_the_bf16_backward_products_read_bf16_where_the_forward_ones_do(seeds, monkeypatch):
+    """XLA's CPU backend converts a bf16 product's inputs to float32 where it has no bf16 kernel for
+    it: every product on a CPU without bf16 units, and, on one with them, a product whose operand
+    it sees in a transposed layout. The backward pass must keep what the forward pass gets. The
+    first form of the materialised transpose did not (its backward products read float32 on a
+    Xeon with AMX); on such a CPU this test checks that it is caught. (Matrix-vector products, a
+    layer of 1 to 3 outputs, are converted whatever the layout; they cost nothing next to the rest.)"""
+    x, y = jnp.ones((128, 17)), jnp.ones((128, 8))
+    mlp, loss = _mlp_loss("bf16", outputs=8)
+    params = mlp.init(jax.random.PRNGKey(0), x)
+
+    def compiled_dtypes():
+        grad, args = jax.grad(loss), (params, x, y)
+        if seeds:
+            grad = jax.vmap(grad)
+            args = jax.tree.map(lambda a: jnp.stack([a] * seeds), args)
+        return _dot_operand_dtypes(jax.jit(grad).lower(*args).compile().as_text())
+
+    def forward_dtypes():
+        return set(_dot_operand_dtypes(jax.jit(mlp.apply).lower(params, x).compile().as_text()))
+
+    dtypes, forward = compiled_dtypes(), forward_dtypes()
+    if not dtypes:
+        pytest.skip("this backend rewrote every product into a library call; no dot left to read")
+    assert len(forward) == 1 and set(dtypes) == forward, (forward, dtypes)
+    if forward == {("bf16", "bf16")}:
+        monkeypatch.setattr(hipjax.precision, "materialised_transpose", _barrier_on_the_transpose)
+        assert ("f32", "f32") in compiled_dtypes()
 
 
 def test_a_pixel_encoder_in_bf16_has_the_gradients_of_autodiff_through_bf16_convolutions():
