@@ -191,8 +191,8 @@ def main(argv=None) -> int:
                               "pixel loop step (writes render.json/.md)")
     bench_p.add_argument("--conv", action="store_true",
                          help="the convolution rows instead: the pixel encoder's forward pass and gradient under "
-                              "each kernel-gradient formulation, at the config's frames and update batch (writes "
-                              "conv.json/.md)")
+                              "each kernel-gradient formulation, at the config's frames, update batch and "
+                              "sac.precision (writes conv.json/.md, or conv-bf16.json/.md)")
     bench_p.add_argument("--precision", action="store_true",
                          help="the precision and width rows instead: products, update and program in f32 and bf16 at "
                               "widths 256 and 1024, at the original's schedule (writes precision-<env>.json/.md)")

@@ -5,14 +5,14 @@ and parameters, optimiser state, activations between layers, losses and targets 
 
 Autodiff's backward pass of `x @ w` is two products in transposed layouts, `x.T @ g` and
 `g @ w.T`. XLA's CPU backend sends only the untransposed layout ([N, K] @ [K, M], both row-major)
-to oneDNN's bf16 kernels (AMX / AVX-512-BF16 on Xeons that have them); the transposed layouts
-went to a generic path measured at f32 speed (shared/PITFALLS.md). So the VJP here materialises
-both transposes behind an optimisation barrier, which keeps XLA from folding them back into the
-product's dimension numbers, and every product of the backward pass is a plain one.
-`tests/test_precision.py` checks the gradients against float32 and that no bf16 product of the
-compiled update contracts a transposed operand. Measured on a Xeon with AMX (jaxlib 0.10.2), XLA
-still converts these backward products to float32 before its library fusion, so only the forward
-products run fast there (experiments/results/README.md, Speed, section 6).
+to its bf16 library kernels (AMX / AVX-512-BF16 on Xeons that have them); it converts the
+operands of any other product to float32 (shared/PITFALLS.md). So the VJP here materialises both
+transposes, and every product of the backward pass is a plain one. How the transpose is
+materialised matters: see `materialised_transpose`. `tests/test_precision.py` checks the
+gradients against float32, that no bf16 product of the compiled update contracts a transposed
+operand, and that the compiled backward products read bf16 wherever the forward ones do. Measured
+on a Xeon with AMX (jaxlib 0.10.2), the bf16 SAC update ran 1.6-1.9x float32
+(experiments/results/README.md, Speed, section 9).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 kernel-gradient formulation (`hipjax.conv.GRADIENTS`), timed in interleaved rounds at the
 config's update batch, and how far their gradients differ.
 
-    python -m hipjax bench --conv [--env.image_size 64] [--batch_size 32] ...
+    python -m hipjax bench --conv [--env.image_size 64] [--batch_size 32] [--sac.precision bf16] ...
 
 The encoder is the config's (filters, layers, latent), on random uint8 stacks of the config's
 frames; each timed call is a jitted step params -> params - 1e-3 * gradient, so consecutive
@@ -37,7 +37,7 @@ def conv_rows(config, *, repeats: int = 3, log: Callable[[str], None] = print, o
     c = config.sac
     timers, grads = {}, {}
     for gradient in conv.GRADIENTS:
-        encoder = networks.PixelEncoder(c.conv_filters, c.conv_layers, c.latent_dim, gradient)
+        encoder = networks.PixelEncoder(c.conv_filters, c.conv_layers, c.latent_dim, gradient, c.precision)
         params = encoder.init(jax.random.PRNGKey(1), obs[:1])
         loss = lambda p, encoder=encoder: jnp.mean(encoder.apply(p, obs) ** 2)
         grad = jax.jit(jax.grad(loss))
@@ -56,7 +56,7 @@ def conv_rows(config, *, repeats: int = 3, log: Callable[[str], None] = print, o
     record = {"command": _command(), "commit": _commit(),
               "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
               "machine": machine_info(), "batch_rows": rows, "image_size": size, "channels": channels,
-              "filters": c.conv_filters, "layers": c.conv_layers, "repeats": repeats,
+              "filters": c.conv_filters, "layers": c.conv_layers, "precision": c.precision, "repeats": repeats,
               "seconds": samples, "lax_over_patches": ratio, "max_relative_gradient_difference": worst,
               "statistic": "seconds: every call; the ratio: median of per-round ratios"}
     log(f"    forward {median(samples['forward']):.3g} s; gradient lax {median(samples['gradient, lax']):.3g} s, "
@@ -64,9 +64,10 @@ def conv_rows(config, *, repeats: int = 3, log: Callable[[str], None] = print, o
         f"{worst:.1e} of their largest entry")
     if out_dir is not None:
         os.makedirs(out_dir, exist_ok=True)
-        with open(os.path.join(out_dir, "conv.json"), "w") as f:
+        stem = os.path.join(out_dir, "conv" if c.precision == "f32" else f"conv-{c.precision}")
+        with open(stem + ".json", "w") as f:
             json.dump(record, f, indent=2, default=str)
-        with open(os.path.join(out_dir, "conv.md"), "w") as f:
+        with open(stem + ".md", "w") as f:
             f.write(markdown(record))
     return record
 
@@ -77,7 +78,8 @@ def markdown(record: dict) -> str:
         f"# Convolution rows ({record['date']}, commit {record['commit']})", "",
         f"`{record['command']}`", "",
         f"{record['machine'].get('cpu', '')}; the pixel encoder ({record['layers']} convs of {record['filters']} "
-        f"filters) on [{record['batch_rows']}, {record['image_size']}, {record['image_size']}, {record['channels']}] "
+        f"filters, {record.get('precision', 'f32')} products) on "
+        f"[{record['batch_rows']}, {record['image_size']}, {record['image_size']}, {record['channels']}] "
         f"uint8, {record['repeats']} interleaved rounds. {record['statistic']}.", "",
         "| call | median s | calls (s) |", "|---|---|---|",
         *[f"| {name} | {median(v):.3g} | {', '.join(f'{x:.3g}' for x in v)} |" for name, v in s.items()], "",

@@ -154,15 +154,18 @@ def update_timer(program: Program, n_updates: int, key) -> tuple[Timer, dict]:
     return timer(lambda c: run(c, batch), (agent, k_run)), info
 
 
-def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, key) -> dict:
-    """Per kernel shape (in, out): GFLOP/s of [rows, in] @ [in, out] float32, R products per
-    jitted call (each on one of 4 distinct inputs, so nothing is loop-invariant). Combined:
-    total FLOPs / total time of one product per kernel occurrence at the measured rates."""
+def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, key,
+                   precision: str = "f32") -> dict:
+    """Per kernel shape (in, out): GFLOP/s of [rows, in] @ [in, out], R products per jitted call
+    (each on one of 4 distinct inputs, so nothing is loop-invariant), in the update's precision:
+    float32, or bf16 inputs accumulated in float32 (`sac.precision`). Combined: total FLOPs /
+    total time of one product per kernel occurrence at the measured rates."""
+    dtype = {"f32": jnp.float32, "bf16": jnp.bfloat16}[precision]
     per_shape = []
     for (din, dout), count in sorted(shapes.items()):
         k_x, k_w, key = jax.random.split(key, 3)
-        xs = jax.random.normal(k_x, (4, rows, din), jnp.float32)
-        w = jax.random.normal(k_w, (din, dout), jnp.float32) / math.sqrt(din)
+        xs = jax.random.normal(k_x, (4, rows, din), jnp.float32).astype(dtype)
+        w = (jax.random.normal(k_w, (din, dout), jnp.float32) / math.sqrt(din)).astype(dtype)
         flops_one = 2.0 * rows * din * dout
         # Capped for tiny kernels (the tests' width 16), where a call is loop overhead: 2000
         # products still take ~10 ms, and 20 000 made the ceiling 7 s of the bench test.
@@ -172,7 +175,8 @@ def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, 
         def run(acc, xs=xs, w=w, r=r):
             def body(acc, i):
                 x = jax.lax.dynamic_index_in_dim(xs, i % xs.shape[0], keepdims=False)
-                return acc + jnp.dot(x, w, precision=jax.lax.Precision.DEFAULT), None
+                return acc + jnp.dot(x, w, precision=jax.lax.Precision.DEFAULT,
+                                     preferred_element_type=jnp.float32), None
 
             acc, _ = jax.lax.scan(body, acc, jnp.arange(r))
             return acc
@@ -185,7 +189,7 @@ def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, 
     seconds = sum(s["count"] * 2.0 * rows * s["in"] * s["out"] / (s["gflops"] * 1e9) for s in per_shape)
     return {"gflops": work / seconds / 1e9 if seconds else float("nan"),
             "peak_gflops": max((s["gflops"] for s in per_shape), default=float("nan")),
-            "rows": rows, "shapes": per_shape}
+            "rows": rows, "precision": precision, "shapes": per_shape}
 
 
 def program_timer(program: Program, key, *, with_eval_compile: bool) -> tuple[Timer, dict]:

@@ -111,7 +111,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     shape = upd_info.pop("kernel_shapes")
     say("  matmul ceiling ...")
     rows_n = int(np.prod(upd_info["batch_shape"]))
-    mm = matmul_ceiling(shape, rows_n, repeats, k_mm)
+    mm = matmul_ceiling(shape, rows_n, repeats, k_mm, cfg.sac.precision)
     phase("matmul_ceiling")
 
     programs = [name for name in ("program", "program, peer schedule") if name in timers]
@@ -208,7 +208,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         _row("update ceiling", upd["updates_per_s"], "updates/s",
              f"algo.update alone on a random batch {upd['batch_shape']}, {k * u} in a scan"),
         _row("matmul ceiling", mm["gflops"], "GFLOP/s",
-             f"f32 [{rows_n}, in]@[in, out] over {len(mm['shapes'])} kernel shape(s) "
+             f"{mm['precision']} [{rows_n}, in]@[in, out] over {len(mm['shapes'])} kernel shape(s) "
              f"(peak {_fmt(mm['peak_gflops'], 'GFLOP/s')}); "
              + (f"update {flops / 1e9:.3g} GFLOP ({upd['flops_note']}) -> {achieved:.3g} GFLOP/s = "
                 f"{mm_ratio:.2f} of ceiling" if flops else "no XLA cost analysis")),
