@@ -106,7 +106,8 @@ class SACConfig:
                                            "docs/speed.md)", choices=("sequential", "parallel"))
     precision: str = knob("f32", "matrix products of every network of the agent (actor, critics, φ, ψ, T, R, q_φ, "
                                  "convs): f32, or bf16 inputs with float32 accumulation, parameters, optimiser and "
-                                 "losses (on the CPUs measured, no faster than f32: README, Precision)",
+                                 "losses (updates 1.6-1.9x faster on a Xeon with AMX, slower on a CPU without bf16 "
+                                 "units: README, Precision)",
                           choices=PRECISIONS)
 
     def __post_init__(self):
