@@ -1,0 +1,109 @@
+"""Issue 16, item 3: hipjax beside the original PyTorch code, run on this machine, interleaved.
+
+The original (facebookresearch/mtrl + mtenv) is not part of this repository: it must be set up
+apart, with a runner that prints `CHUNK k loop_steps [a,b] wall_s S env_steps_per_s R` per
+200 loop steps after warm-up (see "Running the original" in experiments/results/README.md for
+how the one used here was built). Both programs run multi-task state SAC on walker-walk-friction
+(`walker_walk_v0`) at the original's schedule: 4 training envs, one update of 128 samples per
+loop step, actor and target every step, alpha0 = 1, action repeat 2, 200 warm-up loop steps.
+hipjax runs the command of the issue, once per precision:
+
+    python -m hipjax train --env walker_walk_v0 --algo sac --update joint --batch_size 32 \
+      --sac.hidden W,W --sac.actor_update_period 1 --sac.target_update_period 1 \
+      --sac.init_temperature 1.0 --steps 1200 --warmup_steps 200 --chunk_steps 200 [--sac.precision bf16]
+
+The statistic is the same for both: env-steps/s of each 200-loop-step chunk after warm-up,
+leaving out the first one (the original runs 200 updates at once at the end of warm-up, inside
+it), and the median of the rest. Each round runs every (program, width) once, in a fixed order;
+a ratio is the median of its per-round ratios.
+
+    python experiments/original_side_by_side.py --runner /work/orig/run_original.sh [--rounds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+WARMUP, CHUNK = 200, 200
+CHUNK_LINE = re.compile(r"^CHUNK (\d+) loop_steps \[(\d+),(\d+)\] wall_s ([0-9.]+) env_steps_per_s ([0-9.]+)")
+
+
+def hipjax_command(width: int, precision: str, steps: int, out: str) -> list[str]:
+    return [sys.executable, "-m", "hipjax", "train", "--env", "walker_walk_v0", "--algo", "sac",
+            "--update", "joint", "--batch_size", "32", "--sac.hidden", f"{width},{width}",
+            "--sac.actor_update_period", "1", "--sac.target_update_period", "1",
+            "--sac.init_temperature", "1.0", "--steps", str(steps), "--warmup_steps", str(WARMUP),
+            "--chunk_steps", str(CHUNK), "--sac.precision", precision, "--out", out]
+
+
+def hipjax_chunk_rates(width: int, precision: str, steps: int) -> list[float]:
+    """env-steps/s of the chunks that end after warm-up + one chunk, from metrics.jsonl."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "run")
+        subprocess.run(hipjax_command(width, precision, steps, out), check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        with open(os.path.join(out, "metrics.jsonl")) as f:
+            rows = [json.loads(line) for line in f]
+    return [r["env_steps_per_s"] for r in rows if r["step"] > WARMUP + CHUNK]
+
+
+def original_chunk_rates(runner: str, width: int, steps: int) -> tuple[list[float], str]:
+    """The runner's chunks after the first (chunk 0 holds the warm-up burst), and its torch line."""
+    done = subprocess.run([runner, str(width), str(steps)], check=True, capture_output=True, text=True)
+    rates = [float(m.group(5)) for m in map(CHUNK_LINE.match, done.stdout.splitlines()) if m and int(m.group(1)) > 0]
+    torch = " ".join(line for line in done.stdout.splitlines() if line.startswith("TORCH_"))
+    if not rates:
+        raise RuntimeError(f"{runner} printed no CHUNK lines after chunk 0:\n{done.stdout[-2000:]}")
+    return rates, torch
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runner", default=os.environ.get("HIPJAX_ORIGINAL_RUNNER", "/work/orig/run_original.sh"))
+    ap.add_argument("--widths", default="1024,256")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=1200)
+    args = ap.parse_args()
+    widths = [int(w) for w in args.widths.split(",")]
+    programs = ["original", "hipjax f32", "hipjax bf16"]
+    medians = {(p, w): [] for p in programs for w in widths}
+    torch_line = ""
+    from hipjax.bench.render import _commit
+    from hipjax.bench.timing import machine_info
+
+    print(f"# {' '.join(sys.argv)}\n# commit {_commit()}, {time.strftime('%Y-%m-%d %H:%M %Z')}\n"
+          f"# machine {json.dumps(machine_info())}")
+    print(f"# {args.rounds} rounds, {args.steps} loop steps per run, widths {widths}; "
+          f"statistic: median env-steps/s of the chunks ending after loop step {WARMUP + CHUNK}", flush=True)
+    for r in range(args.rounds):
+        for w in widths:
+            for p in programs:
+                t0 = time.perf_counter()
+                if p == "original":
+                    rates, torch_line = original_chunk_rates(args.runner, w, args.steps)
+                else:
+                    rates = hipjax_chunk_rates(w, p.split()[1], args.steps)
+                medians[p, w].append(statistics.median(rates))
+                print(f"round {r} width {w:4d} {p:12s} chunks {' '.join(f'{x:.1f}' for x in rates)} "
+                      f"median {medians[p, w][-1]:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+    print(f"\noriginal: {torch_line}")
+    print("\n| width | original | hipjax f32 | hipjax bf16 | f32 / original | bf16 / original |")
+    print("|---:|---:|---:|---:|---|---|")
+    for w in widths:
+        o, f, b = (medians[p, w] for p in programs)
+        rf, rb = [x / y for x, y in zip(f, o)], [x / y for x, y in zip(b, o)]
+        cell = lambda xs: f"{statistics.median(xs):.0f} ({min(xs):.0f}–{max(xs):.0f})"
+        ratio = lambda xs: f"**{statistics.median(xs):.2f}×** ({min(xs):.2f}–{max(xs):.2f})"
+        print(f"| {w} | {cell(o)} | {cell(f)} | {cell(b)} | {ratio(rf)} | {ratio(rb)} |")
+
+
+if __name__ == "__main__":
+    main()
