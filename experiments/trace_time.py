@@ -1,7 +1,7 @@
 """How long the breadth test's work takes for one family: every algorithm's init, training chunk
 and evaluation traced with `jax.eval_shape` (tests/test_every_family.py's config), in one process.
 
-    python experiments/trace_time.py [--env walker_run_v1]
+    python experiments/trace_time.py [--env walker_run_v1] [--seeds 1]
 
 Prints the seconds per algorithm and the total. The first algorithm also pays for MJX's traces
 that later programs reuse.
@@ -27,12 +27,13 @@ from test_every_family import _config
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", default="walker_run_v1")
+    ap.add_argument("--seeds", type=int, default=1, help="runs per program (the grid's 1; 2 traces the runs axis)")
     args = ap.parse_args()
     family = envs.make(args.env)
     start = time.perf_counter()
     for algo in ALGOS:
         t0 = time.perf_counter()
-        program = Program(_config(family.name, algo), family)
+        program = Program(_config(family.name, algo, args.seeds), family)
         state = jax.eval_shape(program._init, jax.random.PRNGKey(0))
         t1 = time.perf_counter()
         jax.eval_shape(program._train_chunk, state)
@@ -40,7 +41,7 @@ def main() -> None:
         jax.eval_shape(program._evaluate, state)
         t3 = time.perf_counter()
         print(f"{algo:<16} init {t1 - t0:.2f} s, chunk {t2 - t1:.2f} s, evaluation {t3 - t2:.2f} s", flush=True)
-    print(f"total {time.perf_counter() - start:.1f} s")
+    print(f"total {time.perf_counter() - start:.1f} s ({args.env}, seeds {args.seeds})")
 
 
 if __name__ == "__main__":

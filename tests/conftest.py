@@ -1,4 +1,7 @@
 import os
+import shutil
+import tempfile
+import uuid
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Compiles are most of this suite's time. With LLVM's optimisation level 0 and XLA's older
@@ -8,6 +11,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # subprocess extends this process's XLA_FLAGS.
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                            + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
+
+# One XLA compilation cache for the session, both workers and the tests' subprocesses: tests in
+# different files compile the same programs (the tiny cartpole chunk, its evaluation, eager ops).
+# A fresh directory per run, named by the controller (the workers inherit its environment) and
+# removed at its end, so nothing compiled by an older checkout is read back; a user's own
+# JAX_COMPILATION_CACHE_DIR is neither read nor touched.
+os.environ.setdefault("HIPJAX_TESTS_XLA_CACHE",
+                      os.path.join(tempfile.gettempdir(), f"hipjax-tests-xla-cache-{uuid.uuid4().hex}"))
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["HIPJAX_TESTS_XLA_CACHE"]
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
 import jax
 import jax.numpy as jnp
@@ -25,3 +39,8 @@ def random_batch(key, members, batch: int, obs_size: int, action_size: int) -> T
                       next_obs=jax.random.normal(k[3], (t, batch, obs_size)),
                       terminated=jnp.zeros((t, batch)), truncated=jnp.zeros((t, batch)),
                       member=jnp.broadcast_to(jnp.asarray(members, jnp.int32)[:, None], (t, batch)))
+
+
+def pytest_sessionfinish(session):
+    if not hasattr(session.config, "workerinput"):     # the controller, after its workers
+        shutil.rmtree(os.environ["HIPJAX_TESTS_XLA_CACHE"], ignore_errors=True)
