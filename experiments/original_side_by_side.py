@@ -2,7 +2,7 @@
 
 The original (facebookresearch/mtrl + mtenv) is not part of this repository: it must be set up
 apart, with a runner that prints `CHUNK k loop_steps [a,b] wall_s S env_steps_per_s R` per
-200 loop steps after warm-up (see "Running the original" in experiments/results/README.md for
+200 loop steps after warm-up (see experiments/results/README.md, Speed, section 10, for
 how the one used here was built). Both programs run multi-task state SAC on walker-walk-friction
 (`walker_walk_v0`) at the original's schedule: 4 training envs, one update of 128 samples per
 loop step, actor and target every step, alpha0 = 1, action repeat 2, 200 warm-up loop steps.
