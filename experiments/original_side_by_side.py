@@ -32,6 +32,9 @@ import sys
 import tempfile
 import time
 
+from hipjax.bench.render import _commit
+from hipjax.bench.timing import machine_info
+
 WARMUP, CHUNK = 200, 200
 CHUNK_LINE = re.compile(r"^CHUNK (\d+) loop_steps \[(\d+),(\d+)\] wall_s ([0-9.]+) env_steps_per_s ([0-9.]+)")
 
@@ -76,9 +79,6 @@ def main() -> None:
     programs = ["original", "hipjax f32", "hipjax bf16"]
     medians = {(p, w): [] for p in programs for w in widths}
     torch_line = ""
-    from hipjax.bench.render import _commit
-    from hipjax.bench.timing import machine_info
-
     print(f"# {' '.join(sys.argv)}\n# commit {_commit()}, {time.strftime('%Y-%m-%d %H:%M %Z')}\n"
           f"# machine {json.dumps(machine_info())}")
     print(f"# {args.rounds} rounds, {args.steps} loop steps per run, widths {widths}; "
