@@ -4,7 +4,8 @@ Times, in interleaved rounds, N calls of each in a scan, at width W in a precisi
 - "update": `algo.update` as the program runs it (the original's schedule: one joint update of
   4 x 32 rows, actor and target every step), on a random batch;
 - "optimiser steps": the same update's three Adam steps (critic, actor, α) and the target's
-  Polyak step alone, on gradients of the parameters' shapes. This is the elementwise work over
+  Polyak step alone, on gradients of the parameters' shapes (each step writes them first, 8
+  bytes per parameter that the update counts in its backward products). This is the elementwise work over
   every parameter that no precision option changes: Adam reads and writes the parameters, both
   moments and the gradient in float32.
 
@@ -48,12 +49,25 @@ def main() -> None:
     @functools.partial(jax.jit, donate_argnums=0)
     def optimiser_steps(agent):
         def body(agent, i):
-            scale = 1.0 + i.astype(jnp.float32) * 1e-6         # distinct gradients, nothing hoisted
-            agent = sac.apply_critic_grads(agent, cfg, jax.tree.map(lambda g: g * scale, g_critic))
-            agent = sac.apply_actor_and_alpha_grads(agent, cfg, jax.tree.map(lambda g: g * scale, g_actor), log_prob)
+            # Distinct gradients each step (nothing hoisted), materialised as the backward products'
+            # outputs are: without the barrier XLA fuses each moment's update into the parameters'
+            # as well, recomputing it from the old moment, and copies every moment to keep it.
+            scale = 1.0 + i.astype(jnp.float32) * 1e-6
+            gradients = lambda tree: jax.lax.optimization_barrier(jax.tree.map(lambda g: g * scale, tree))
+            agent = sac.apply_critic_grads(agent, cfg, gradients(g_critic))
+            agent = sac.apply_actor_and_alpha_grads(agent, cfg, gradients(g_actor), log_prob)
             return sac.target_step(agent, cfg, i), None
         return jax.lax.scan(body, agent, jnp.arange(n, dtype=jnp.int32))[0]
 
+    # What each compiled scan copies beside its fusions: an optimiser-only scan can copy Adam's
+    # moments where the whole update does not, which would make it overstate their cost.
+    kernel = f"f32[{args.width},{args.width}]"
+    update_scan = jax.jit(lambda a: jax.lax.scan(lambda a, xs: program.algo.update(a, batch, *xs), a, (
+        jax.random.split(jax.random.PRNGKey(2), n), jnp.arange(n, dtype=jnp.int32)))[0], donate_argnums=0)
+    batch = measure.random_batch(jax.random.PRNGKey(3), measure.update_batch_shape(program.config, 4),
+                                 program.family.obs_spec, program.family.action_size, program.train_members)
+    copies = {name: fn.lower(agent).compile().as_text().count(f"= {kernel}{{1,0}} copy(")
+              for name, fn in (("update", update_scan), ("optimiser steps", optimiser_steps))}
     samples = timing.interleaved({"update": update_timer, "optimiser steps": bench.timer(optimiser_steps, agent)},
                                  args.rounds)
     params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves((agent.critic_params, agent.actor_params)))
@@ -64,7 +78,8 @@ def main() -> None:
     print(f"# {timing.machine_info()['cpu']}; {params / 1e6:.2f} M trained parameters (critics + actor); "
           f"{flops / 1e9:.2f} GFLOP per update")
     for k, v in per.items():
-        print(f"{k:16s} ms per update, per round: {' '.join(f'{x:.2f}' for x in v)}; median {timing.median(v):.2f}")
+        print(f"{k:16s} ms per update, per round: {' '.join(f'{x:.2f}' for x in v)}; median {timing.median(v):.2f}; "
+              f"{copies[k]} copies of a {kernel} per compiled step")
     print(f"optimiser steps / update, per round: {' '.join(f'{x:.2f}' for x in share)}; "
           f"median {timing.median(share):.2f}")
     print(f"update GFLOP/s (median): {flops / 1e9 / (timing.median(per['update']) / 1e3):.0f}; "
