@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import time
 
 import jax
 import jax.numpy as jnp
@@ -63,19 +62,10 @@ def main() -> None:
         for _ in range(r // 2):
             np.add(x_np, 1.0, out=y_np)
             np.add(y_np, 1.0, out=x_np)
-        return None
-
-    def numpy_timer():
-        def call():
-            t0 = time.perf_counter()
-            copy_numpy(None)
-            return time.perf_counter() - t0
-        call()
-        return call
 
     # Each timer owns its arrays: the jitted steps donate theirs.
     timers = {"Adam-like, XLA": timing.timer(adam_like, (params, m, v)),
-              "copy, XLA": timing.timer(copy_xla, jnp.asarray(x_np)), "copy, numpy": numpy_timer()}
+              "copy, XLA": timing.timer(copy_xla, jnp.asarray(x_np)), "copy, numpy": timing.timer(copy_numpy, None)}
     moved = {"Adam-like, XLA": 10 * 4 * p * r, "copy, XLA": 2 * 4 * p * r, "copy, numpy": 2 * 4 * p * (r // 2 * 2)}
     samples = timing.interleaved(timers, args.rounds)
     print(f"# python experiments/memory_bandwidth.py --elements {p} --steps {r} --rounds {args.rounds}")

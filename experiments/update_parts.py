@@ -39,12 +39,12 @@ def main() -> None:
                                                 "sac.hidden": (args.width,) * 2, "sac.precision": args.precision})
     program = trainer.build(measure.bench_config(config, args.updates))
     cfg, n = program.config.sac, args.updates
-    update_timer, info = measure.update_timer(program, n, jax.random.PRNGKey(1))
-    flops = info["flops_per_update"]
-    agent = jax.jit(program.algo.init)(jax.random.PRNGKey(0))
+    update_scan, scan_carry, scan_batch = measure.update_scan(program, n, jax.random.PRNGKey(1))
+    flops = measure.schedule_flops(program.algo, program.config, scan_carry[0], scan_batch, scan_carry[1])[0]
+    agent = jax.jit(program.algo.init)(jax.random.PRNGKey(0))     # the optimiser scan's own: both donate
     grads_like = lambda tree: jax.tree.map(lambda x: jnp.full_like(x, 1e-3), tree)
     g_critic, g_actor = grads_like(agent.critic_params), grads_like(agent.actor_params)
-    log_prob = jnp.zeros((128,), jnp.float32)
+    log_prob = jnp.zeros((int(np.prod(jax.tree.leaves(scan_batch)[0].shape[:2])),), jnp.float32)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def optimiser_steps(agent):
@@ -62,14 +62,11 @@ def main() -> None:
     # What each compiled scan copies beside its fusions: an optimiser-only scan can copy Adam's
     # moments where the whole update does not, which would make it overstate their cost.
     kernel = f"f32[{args.width},{args.width}]"
-    update_scan = jax.jit(lambda a: jax.lax.scan(lambda a, xs: program.algo.update(a, batch, *xs), a, (
-        jax.random.split(jax.random.PRNGKey(2), n), jnp.arange(n, dtype=jnp.int32)))[0], donate_argnums=0)
-    batch = measure.random_batch(jax.random.PRNGKey(3), measure.update_batch_shape(program.config, 4),
-                                 program.family.obs_spec, program.family.action_size, program.train_members)
-    copies = {name: fn.lower(agent).compile().as_text().count(f"= {kernel}{{1,0}} copy(")
-              for name, fn in (("update", update_scan), ("optimiser steps", optimiser_steps))}
-    samples = timing.interleaved({"update": update_timer, "optimiser steps": bench.timer(optimiser_steps, agent)},
-                                 args.rounds)
+    copies = {name: hlo.count(f"= {kernel}{{1,0}} copy(") for name, hlo in (
+        ("update", update_scan.lower(scan_carry, scan_batch).compile().as_text()),
+        ("optimiser steps", optimiser_steps.lower(agent).compile().as_text()))}
+    samples = timing.interleaved({"update": bench.timer(lambda c: update_scan(c, scan_batch), scan_carry),
+                                  "optimiser steps": bench.timer(optimiser_steps, agent)}, args.rounds)
     params = sum(int(np.prod(x.shape)) for x in jax.tree.leaves((agent.critic_params, agent.actor_params)))
     per = {k: [s / n * 1e3 for s in v] for k, v in samples.items()}
     share = [o / u for o, u in zip(per["optimiser steps"], per["update"])]

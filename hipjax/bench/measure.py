@@ -123,8 +123,9 @@ def schedule_flops(algo, cfg: Config, agent, batch, key) -> tuple[float | None, 
     return sum(counts) / period, f"XLA, mean over the {period} loop steps of the actor/target schedule", counts
 
 
-def update_timer(program: Program, n_updates: int, key) -> tuple[Timer, dict]:
-    """n_updates of `algo.update` alone in one scan; with the batch shape, FLOPs and kernels."""
+def update_scan(program: Program, n_updates: int, key):
+    """(run, carry, batch): n_updates of `algo.update` in one jitted scan, `run(carry, batch) ->
+    carry`, on a random batch of the update's shape, from a fresh agent (what update_timer times)."""
     cfg, fam, algo = program.config, program.family, program.algo
     t = len(program.train_members)
     shape = update_batch_shape(cfg, t)
@@ -134,8 +135,6 @@ def update_timer(program: Program, n_updates: int, key) -> tuple[Timer, dict]:
     batch = random_batch(k_batch, shape, fam.obs_spec, fam.action_size, program.train_members)
     if algo.random_batch is not None:      # what its update reads beyond the RL batch (PEARL's contexts)
         batch = algo.random_batch(jax.random.fold_in(k_batch, 1), batch)
-
-    flops, flops_note, flops_by_step = schedule_flops(algo, cfg, agent, batch, k_run)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def run(carry, batch):
@@ -148,8 +147,15 @@ def update_timer(program: Program, n_updates: int, key) -> tuple[Timer, dict]:
                                       (jax.random.split(sub, n_updates), loop_steps))
         return agent, key
 
-    info = {"updates": n_updates, "batch_shape": list(shape), "flops_per_update": flops, "flops_note": flops_note,
-            "flops_by_loop_step": flops_by_step,
+    return run, (agent, k_run), batch
+
+
+def update_timer(program: Program, n_updates: int, key) -> tuple[Timer, dict]:
+    """n_updates of `algo.update` alone in one scan; with the batch shape, FLOPs and kernels."""
+    run, (agent, k_run), batch = update_scan(program, n_updates, key)
+    flops, flops_note, flops_by_step = schedule_flops(program.algo, program.config, agent, batch, k_run)
+    info = {"updates": n_updates, "batch_shape": list(update_batch_shape(program.config, len(program.train_members))),
+            "flops_per_update": flops, "flops_note": flops_note, "flops_by_loop_step": flops_by_step,
             "kernel_shapes": kernel_shapes(agent)}
     return timer(lambda c: run(c, batch), (agent, k_run)), info
 
