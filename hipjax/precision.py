@@ -6,9 +6,11 @@ and parameters, optimiser state, activations between layers, losses and targets 
 Autodiff's backward pass of `x @ w` is two products in transposed layouts, `x.T @ g` and
 `g @ w.T`. XLA's CPU backend sends only the untransposed layout ([N, K] @ [K, M], both row-major)
 to its bf16 library kernels (AMX / AVX-512-BF16 on Xeons that have them); it converts the
-operands of any other product to float32 (shared/PITFALLS.md). So the VJP here materialises both
+operands of any other product to float32 (shared/PITFALLS.md). So the VJP here materialises the
 transposes, and every product of the backward pass is a plain one. How the transpose is
-materialised matters: see `materialised_transpose`. `tests/test_precision.py` checks the
+materialised matters: see `materialised_transpose`. Which array is transposed matters too: XLA's
+CPU transposes cost ~1-2 ns per element whatever the dtype (measured on an AMD EPYC with
+AVX-512-BF16), so the input gradient transposes the smaller side: see `_input_gradient`. `tests/test_precision.py` checks the
 gradients against float32, that no bf16 product of the compiled update contracts a transposed
 operand, and that the compiled backward products read bf16 wherever the forward ones do. Measured
 on a Xeon with AMX (jaxlib 0.10.2), the bf16 SAC update ran 1.6-1.9x float32
@@ -74,13 +76,31 @@ def _bf16_matmul_fwd(x, w):
     return _bf16_matmul(x, w), (x.astype(jnp.bfloat16), w.astype(jnp.bfloat16))
 
 
+def transposes_the_cotangent(n: int, k: int, m: int) -> bool:
+    """Whether the input gradient of [n, k] @ [k, m] transposes its cotangent and output
+    (n·m + k·n elements) rather than the weight (k·m): at the paper's width, [128, 1024] rows
+    through a 1024 x 1024 layer, that is 4x fewer. Ties keep the weight's transpose."""
+    return n * (m + k) < k * m
+
+
+def _input_gradient(g_rows: jax.Array, wb: jax.Array) -> jax.Array:
+    """g [N, M] @ w.T [M, K] as plain products, transposing whichever side is smaller."""
+    (n, m), k = g_rows.shape, wb.shape[0]
+    if not transposes_the_cotangent(n, k, m):
+        return _plain_dot(g_rows, materialised_transpose(wb))                # [N, M] @ [M, K]
+    # (w @ g.T).T: the barrier keeps XLA from folding the output's transpose into the product,
+    # which leaves the bf16 product outside the library kernels, where it cannot run ("Unsupported
+    # element type for DotThunk::Execute: BF16 x BF16 = F32").
+    dx_t = jax.lax.optimization_barrier(_plain_dot(wb, materialised_transpose(g_rows.astype(jnp.bfloat16))))
+    return materialised_transpose(dx_t)                                      # [K, M] @ [M, N], then .T
+
+
 def _bf16_matmul_bwd(residuals, g):
     xb, wb = residuals
     rows = xb.reshape(-1, xb.shape[-1])
     g_rows = g.reshape(-1, g.shape[-1])
     dw = _plain_dot(materialised_transpose(rows), g_rows)          # [K, N] @ [N, M]
-    dx = _plain_dot(g_rows, materialised_transpose(wb))            # [N, M] @ [M, K]
-    return dx.reshape(xb.shape), dw
+    return _input_gradient(g_rows, wb).reshape(xb.shape), dw
 
 
 _bf16_matmul.defvjp(_bf16_matmul_fwd, _bf16_matmul_bwd)

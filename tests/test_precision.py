@@ -12,17 +12,25 @@ import pytest
 import hipjax
 from hipjax import algorithms, conv, networks
 from hipjax.config import ConfigError
-from hipjax.precision import bf16_matmul
+from hipjax.precision import bf16_matmul, transposes_the_cotangent
 
 
 def _rounded(x) -> np.ndarray:
     return np.asarray(jnp.asarray(x).astype(jnp.bfloat16).astype(jnp.float32), np.float64)
 
 
-def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products():
+# (x's shape, w's outputs): the input gradient transposes the weight in the first, the cotangent
+# and the output in the second (16 rows through 96 -> 80).
+BOTH_INPUT_GRADIENTS = [((3, 40, 96), 24), ((2, 8, 96), 80)]
+
+
+@pytest.mark.parametrize("x_shape, outputs", BOTH_INPUT_GRADIENTS)
+def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products(x_shape, outputs):
+    rows, inputs = int(np.prod(x_shape[:-1])), x_shape[-1]
+    assert transposes_the_cotangent(rows, inputs, outputs) == (outputs == 80)
     k = jax.random.split(jax.random.PRNGKey(0), 3)
-    x, w = jax.random.normal(k[0], (3, 40, 96)), jax.random.normal(k[1], (96, 24))
-    g = jax.random.normal(k[2], (3, 40, 24))
+    x, w = jax.random.normal(k[0], x_shape), jax.random.normal(k[1], (inputs, outputs))
+    g = jax.random.normal(k[2], x_shape[:-1] + (outputs,))
     y, vjp = jax.vjp(bf16_matmul, x, w)
     dx, dw = vjp(g)
     assert y.dtype == dx.dtype == dw.dtype == jnp.float32 and dx.shape == x.shape and dw.shape == w.shape
@@ -30,12 +38,39 @@ def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products
     # Exact but for float32 accumulation: relative 1e-5 of the products' magnitude.
     np.testing.assert_allclose(y, xr @ wr, rtol=0, atol=1e-5 * (np.abs(xr) @ np.abs(wr)).max())
     np.testing.assert_allclose(dx, gr @ wr.T, rtol=0, atol=1e-4)
-    np.testing.assert_allclose(dw, np.einsum("nk,nm->km", xr.reshape(-1, 96), gr.reshape(-1, 24)), rtol=0, atol=1e-3)
+    np.testing.assert_allclose(dw, np.einsum("nk,nm->km", xr.reshape(-1, inputs), gr.reshape(-1, outputs)), rtol=0,
+                               atol=1e-3)
     # And not float32's: the rounding is there (bf16 keeps 8 bits of mantissa).
     exact = np.asarray(x, np.float64) @ np.asarray(w, np.float64)
     assert 1e-4 < np.abs(np.asarray(y) - exact).max() / np.abs(exact).max() < 2e-2
     with pytest.raises(TypeError, match="float32"):
         bf16_matmul(x.astype(jnp.bfloat16), w)
+
+
+def _transposed_sizes(hlo: str) -> list[int]:
+    """The element counts of the transposes in optimised HLO, fused ones included."""
+    return sorted(int(np.prod([int(d) for d in m.group(1).split(",")]))
+                  for m in re.finditer(r"= \w+\[([\d,]+)\]\S* transpose\(", hlo))
+
+
+@pytest.mark.parametrize("x_shape, outputs", BOTH_INPUT_GRADIENTS)
+def test_the_bf16_input_gradient_transposes_the_smaller_side(x_shape, outputs, monkeypatch):
+    """XLA's CPU transposes cost about the same per element whatever the dtype, and at the paper's
+    width the weight (1024 x 1024) is 8x the cotangent (128 x 1024). The compiled VJP transposes
+    x for the weight gradient, and for the input gradient either w or, where that is larger, the
+    cotangent and the product's output; with the choice forced to the weight it transposes w."""
+    rows, inputs = int(np.prod(x_shape[:-1])), x_shape[-1]
+    x, w, g = jnp.ones(x_shape), jnp.ones((inputs, outputs)), jnp.ones(x_shape[:-1] + (outputs,))
+
+    def transposed():      # a fresh function each time: jit would reuse the first trace
+        return _transposed_sizes(jax.jit(lambda *a: jax.vjp(bf16_matmul, *a[:2])[1](a[2])).lower(x, w, g)
+                                 .compile().as_text())
+
+    weight_side = sorted([rows * inputs, inputs * outputs])
+    if transposes_the_cotangent(rows, inputs, outputs):
+        assert transposed() == sorted([rows * inputs, rows * outputs, rows * inputs])
+        monkeypatch.setattr(hipjax.precision, "transposes_the_cotangent", lambda n, k, m: False)
+    assert transposed() == weight_side
 
 
 def _mlp_loss(precision, outputs=3):
@@ -119,15 +154,16 @@ def _barrier_on_the_transpose(a):
     return jax.lax.optimization_barrier(jnp.swapaxes(a, -1, -2))
 
 
-@pytest.mark.parametrize("seeds", [None, 2])
-def test_the_bf16_backward_products_read_bf16_where_the_forward_ones_do(seeds, monkeypatch):
+@pytest.mark.parametrize("seeds, rows", [(None, 128), (2, 128), (None, 16)])
+def test_the_bf16_backward_products_read_bf16_where_the_forward_ones_do(seeds, rows, monkeypatch):
     """XLA's CPU backend converts a bf16 product's inputs to float32 where it has no bf16 kernel for
     it: every product on a CPU without bf16 units, and, on one with them, a product whose operand
     it sees in a transposed layout. The backward pass must keep what the forward pass gets. The
     first form of the materialised transpose did not (its backward products read float32 on a
     Xeon with AMX); on such a CPU this test checks that it is caught. (Matrix-vector products, a
-    layer of 1 to 3 outputs, are converted whatever the layout; they cost nothing next to the rest.)"""
-    x, y = jnp.ones((128, 17)), jnp.ones((128, 8))
+    layer of 1 to 3 outputs, are converted whatever the layout; they cost nothing next to the rest.)
+    With 16 rows the hidden layer's input gradient transposes the cotangent, not the weight."""
+    x, y = jnp.ones((rows, 17)), jnp.ones((rows, 8))
     mlp, loss = _mlp_loss("bf16", outputs=8)
     params = mlp.init(jax.random.PRNGKey(0), x)
 
