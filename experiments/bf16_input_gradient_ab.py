@@ -72,10 +72,10 @@ def product_rows(rounds: int) -> None:
             with input_gradient(variant):
                 # One of 4 inputs per product, so nothing is hoisted out of the scan.
                 run = jax.jit(lambda acc: jax.lax.scan(
-                    lambda a, i: (a + precision._input_gradient(gs[i % 4], ws[i % 4]).sum(), None),
+                    lambda a, i: (a + precision.input_gradient(gs[i % 4], ws[i % 4]).sum(), None),
                     acc, jnp.arange(8))[0])
                 compiled = run.lower(jnp.zeros(())).compile()
-                outputs[variant] = jax.jit(precision._input_gradient).lower(gs[0], ws[0]).compile()(gs[0], ws[0])
+                outputs[variant] = jax.jit(precision.input_gradient).lower(gs[0], ws[0]).compile()(gs[0], ws[0])
             timers[variant] = bench.timer(compiled, jnp.zeros(()))
         ms = {v: [s / 8 * 1e3 for s in t] for v, t in timing.interleaved(timers, rounds).items()}
         ratio = [a / b for a, b in zip(ms["weight"], ms["auto"])]

@@ -10,8 +10,10 @@ operands of any other product to float32 (shared/PITFALLS.md). So the VJP here m
 transposes, and every product of the backward pass is a plain one. How the transpose is
 materialised matters: see `materialised_transpose`. Which array is transposed matters too: XLA's
 CPU transposes cost ~1-2 ns per element whatever the dtype (measured on an AMD EPYC with
-AVX-512-BF16), so the input gradient transposes the smaller side: see `_input_gradient`. `tests/test_precision.py` checks the
-gradients against float32, that no bf16 product of the compiled update contracts a transposed
+AVX-512-BF16), so the input gradient transposes the smaller side: see `input_gradient`.
+
+`tests/test_precision.py` checks the gradients against float64 and float32, which arrays the
+compiled VJP transposes, that no bf16 product of the compiled update contracts a transposed
 operand, and that the compiled backward products read bf16 wherever the forward ones do. Measured
 on a Xeon with AMX (jaxlib 0.10.2), the bf16 SAC update ran 1.6-1.9x float32
 (experiments/results/README.md, Speed, section 9).
@@ -83,7 +85,7 @@ def transposes_the_cotangent(n: int, k: int, m: int) -> bool:
     return n * (m + k) < k * m
 
 
-def _input_gradient(g_rows: jax.Array, wb: jax.Array) -> jax.Array:
+def input_gradient(g_rows: jax.Array, wb: jax.Array) -> jax.Array:
     """g [N, M] @ w.T [M, K] as plain products, transposing whichever side is smaller."""
     (n, m), k = g_rows.shape, wb.shape[0]
     if not transposes_the_cotangent(n, k, m):
@@ -100,7 +102,7 @@ def _bf16_matmul_bwd(residuals, g):
     rows = xb.reshape(-1, xb.shape[-1])
     g_rows = g.reshape(-1, g.shape[-1])
     dw = _plain_dot(materialised_transpose(rows), g_rows)          # [K, N] @ [N, M]
-    return _input_gradient(g_rows, wb).reshape(xb.shape), dw
+    return input_gradient(g_rows, wb).reshape(xb.shape), dw
 
 
 _bf16_matmul.defvjp(_bf16_matmul_fwd, _bf16_matmul_bwd)

@@ -6,8 +6,9 @@ update of 4 x 32 samples per loop step, actor and target every step, α0 = 1).
     python -m hipjax bench --precision --env walker_walk_v0 [--steps 200] [--repeats 3]
 
 - products: GFLOP/s of [N, W] @ [W, W] (N = the update's rows) in each layout autodiff makes,
-  `x @ w` (forward), `x.T @ g` (weight gradient), `g @ w.T` (input gradient), and bf16's
-  materialised transposes (hipjax.precision: the transpose, then a plain product, both timed).
+  `x @ w` (forward), `x.T @ g` (weight gradient), `g @ w.T` (input gradient), bf16's
+  materialised transposes (hipjax.precision: the transpose, then a plain product, both timed),
+  and the input gradient as the bf16 VJP computes it (which side it transposes depends on W).
 - update: `algo.update` alone, K in a scan, per width and precision.
 - program: `train_chunk` of one seed, K loop steps, per width and precision; and in float32
   with the seed axis kept as a size-1 vmap (the layout before issue 16), beside the unbatched
@@ -31,7 +32,7 @@ from hipjax.bench.measure import bench_config, program_timer, update_batch_shape
 from hipjax.bench.render import _commit
 from hipjax.bench.report import _command, _jsonable
 from hipjax.bench.timing import interleaved, machine_info, median, timer
-from hipjax.precision import materialised_transpose
+from hipjax.precision import input_gradient, materialised_transpose
 from hipjax.program import Program
 
 ORIGINAL_SCHEDULE = {"algo": "sac", "update": "joint", "batch_size": 32, "sac.actor_update_period": 1,
@@ -39,6 +40,8 @@ ORIGINAL_SCHEDULE = {"algo": "sac", "update": "joint", "batch_size": 32, "sac.ac
 WIDTHS = (256, 1024)
 PRODUCT_FLOPS_PER_CALL = 2e9
 LAYOUTS = ("x @ w", "x.T @ g", "g @ w.T", "x.T @ g, transpose materialised", "g @ w.T, transpose materialised")
+VJP_INPUT_GRADIENT = "g @ w.T, as the bf16 VJP computes it"
+BF16_ONLY = ("x.T @ g, transpose materialised", "g @ w.T, transpose materialised", VJP_INPUT_GRADIENT)
 
 
 class VmappedOneSeed(Program):
@@ -49,23 +52,32 @@ class VmappedOneSeed(Program):
 
 
 def _product_timer(layout: str, width: int, rows: int, dtype, key):
-    """R products of one layout per call, each on one of 4 distinct inputs (nothing hoisted)."""
+    """R products of one layout per call, each on one of 4 distinct inputs and weights, passed in
+    as arguments. A weight that is a compile-time constant has its transpose folded at compile
+    time, and one that is the same in every step of the scan has it hoisted out of the loop;
+    either way a row would leave out the transpose that the update pays for."""
     k_x, k_w, k_g = jax.random.split(key, 3)
     xs = jax.random.normal(k_x, (4, rows, width)).astype(dtype)
-    w = (jax.random.normal(k_w, (width, width)) / math.sqrt(width)).astype(dtype)
+    ws = (jax.random.normal(k_w, (4, width, width)) / math.sqrt(width)).astype(dtype)
     gs = jax.random.normal(k_g, (4, rows, width)).astype(dtype)
     r = int(max(4, math.ceil(PRODUCT_FLOPS_PER_CALL / (2.0 * rows * width * width))))
 
     @jax.jit
-    def run(acc):
+    def run(state):
         def body(acc, i):
-            a, b = _operands(layout, xs[i % 4], w, gs[i % 4])
-            out = jax.lax.dot_general(a, b, (((1,), (0,)), ((), ())), preferred_element_type=jnp.float32)
-            return acc + out.sum(), None
+            return acc + _product(layout, xs[i % 4], ws[i % 4], gs[i % 4]).sum(), None
 
-        return jax.lax.scan(body, acc, jnp.arange(r))[0]
+        acc, xs, ws, gs = state
+        return jax.lax.scan(body, acc, jnp.arange(r))[0], xs, ws, gs
 
-    return timer(run, jnp.zeros((), jnp.float32)), r * 2.0 * rows * width * width
+    return timer(run, (jnp.zeros((), jnp.float32), xs, ws, gs)), r * 2.0 * rows * width * width
+
+
+def _product(layout: str, x, w, g):
+    if layout == VJP_INPUT_GRADIENT:
+        return input_gradient(g, w)
+    a, b = _operands(layout, x, w, g)
+    return jax.lax.dot_general(a, b, (((1,), (0,)), ((), ())), preferred_element_type=jnp.float32)
 
 
 def _operands(layout: str, x, w, g):
@@ -90,8 +102,8 @@ def precision_rows(config, *, widths=WIDTHS, steps: int | None = None, repeats: 
         f"K = {k} loop steps, {repeats} interleaved rounds")
     for width in widths:
         for dtype in (jnp.float32, jnp.bfloat16):
-            for layout in LAYOUTS:
-                if "materialised" in layout and dtype == jnp.float32:
+            for layout in LAYOUTS + (VJP_INPUT_GRADIENT,):
+                if layout in BF16_ONLY and dtype == jnp.float32:
                     continue
                 name = f"product {jnp.dtype(dtype).name} {layout}, width {width}"
                 timers[name], flops[name] = _product_timer(layout, width, rows_n, dtype, jax.random.fold_in(key, width))
