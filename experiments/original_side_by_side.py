@@ -6,7 +6,9 @@ apart, with a runner that prints `CHUNK k loop_steps [a,b] wall_s S env_steps_pe
 how the one used here was built). Both programs run multi-task state SAC on walker-walk-friction
 (`walker_walk_v0`) at the original's schedule: 4 training envs, one update of 128 samples per
 loop step, actor and target every step, alpha0 = 1, action repeat 2, 200 warm-up loop steps.
-hipjax runs the command of the issue, once per precision:
+hipjax runs the command of the issue, once per precision, and with `--equal_parameters` once more
+in bf16 with `--sac.encoder none`: the original's state SAC has no encoder φ, so that run trains
+the original's parameter count (24 -> W -> W -> 12 and 2 x (30 -> W -> W -> 1)):
 
     python -m hipjax train --env walker_walk_v0 --algo sac --update joint --batch_size 32 \
       --sac.hidden W,W --sac.actor_update_period 1 --sac.target_update_period 1 \
@@ -17,7 +19,7 @@ leaving out the first one (the original runs 200 updates at once at the end of w
 it), and the median of the rest. Each round runs every (program, width) once, in a fixed order;
 a ratio is the median of its per-round ratios.
 
-    python experiments/original_side_by_side.py --runner /work/orig/run_original.sh [--rounds 3]
+    python experiments/original_side_by_side.py --runner /work/orig/run_original.sh [--rounds 3] [--equal_parameters]
 """
 
 from __future__ import annotations
@@ -39,19 +41,19 @@ WARMUP, CHUNK = 200, 200
 CHUNK_LINE = re.compile(r"^CHUNK (\d+) loop_steps \[(\d+),(\d+)\] wall_s ([0-9.]+) env_steps_per_s ([0-9.]+)")
 
 
-def hipjax_command(width: int, precision: str, steps: int, out: str) -> list[str]:
+def hipjax_command(width: int, precision: str, steps: int, out: str, encoder: str = "auto") -> list[str]:
     return [sys.executable, "-m", "hipjax", "train", "--env", "walker_walk_v0", "--algo", "sac",
             "--update", "joint", "--batch_size", "32", "--sac.hidden", f"{width},{width}",
             "--sac.actor_update_period", "1", "--sac.target_update_period", "1",
             "--sac.init_temperature", "1.0", "--steps", str(steps), "--warmup_steps", str(WARMUP),
-            "--chunk_steps", str(CHUNK), "--sac.precision", precision, "--out", out]
+            "--chunk_steps", str(CHUNK), "--sac.precision", precision, "--sac.encoder", encoder, "--out", out]
 
 
-def hipjax_chunk_rates(width: int, precision: str, steps: int) -> list[float]:
+def hipjax_chunk_rates(width: int, precision: str, steps: int, encoder: str = "auto") -> list[float]:
     """env-steps/s of the chunks that end after warm-up + one chunk, from metrics.jsonl."""
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "run")
-        subprocess.run(hipjax_command(width, precision, steps, out), check=True,
+        subprocess.run(hipjax_command(width, precision, steps, out, encoder), check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         with open(os.path.join(out, "metrics.jsonl")) as f:
             rows = [json.loads(line) for line in f]
@@ -74,9 +76,11 @@ def main() -> None:
     ap.add_argument("--widths", default="1024,256")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=1200)
+    ap.add_argument("--equal_parameters", action="store_true",
+                    help="also run hipjax in bf16 without φ (--sac.encoder none), the original's parameter count")
     args = ap.parse_args()
     widths = [int(w) for w in args.widths.split(",")]
-    programs = ["original", "hipjax f32", "hipjax bf16"]
+    programs = ["original", "hipjax f32", "hipjax bf16"] + (["hipjax bf16 no-φ"] if args.equal_parameters else [])
     medians = {(p, w): [] for p in programs for w in widths}
     torch_line = ""
     print(f"# {' '.join(sys.argv)}\n# commit {_commit()}, {time.strftime('%Y-%m-%d %H:%M %Z')}\n"
@@ -90,19 +94,21 @@ def main() -> None:
                 if p == "original":
                     rates, torch_line = original_chunk_rates(args.runner, w, args.steps)
                 else:
-                    rates = hipjax_chunk_rates(w, p.split()[1], args.steps)
+                    rates = hipjax_chunk_rates(w, p.split()[1], args.steps, "none" if "no-φ" in p else "auto")
                 medians[p, w].append(statistics.median(rates))
                 print(f"round {r} width {w:4d} {p:12s} chunks {' '.join(f'{x:.1f}' for x in rates)} "
                       f"median {medians[p, w][-1]:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)
     print(f"\noriginal: {torch_line}")
-    print("\n| width | original | hipjax f32 | hipjax bf16 | f32 / original | bf16 / original |")
-    print("|---:|---:|---:|---:|---|---|")
+    hipjax_programs = programs[1:]
+    print("\n| width | " + " | ".join(programs) + " | " + " | ".join(f"{p[7:]} / original" for p in hipjax_programs) + " |")
+    print("|---:|" + "---:|" * len(programs) + "---|" * len(hipjax_programs))
+    cell = lambda xs: f"{statistics.median(xs):.0f} ({min(xs):.0f}–{max(xs):.0f})"
+    ratio = lambda xs: f"**{statistics.median(xs):.2f}×** ({min(xs):.2f}–{max(xs):.2f})"
     for w in widths:
-        o, f, b = (medians[p, w] for p in programs)
-        rf, rb = [x / y for x, y in zip(f, o)], [x / y for x, y in zip(b, o)]
-        cell = lambda xs: f"{statistics.median(xs):.0f} ({min(xs):.0f}–{max(xs):.0f})"
-        ratio = lambda xs: f"**{statistics.median(xs):.2f}×** ({min(xs):.2f}–{max(xs):.2f})"
-        print(f"| {w} | {cell(o)} | {cell(f)} | {cell(b)} | {ratio(rf)} | {ratio(rb)} |")
+        o = medians["original", w]
+        ratios = [[x / y for x, y in zip(medians[p, w], o)] for p in hipjax_programs]
+        print(f"| {w} | " + " | ".join(cell(medians[p, w]) for p in programs) + " | "
+              + " | ".join(ratio(r) for r in ratios) + " |")
 
 
 if __name__ == "__main__":
