@@ -65,18 +65,22 @@ def product_rows(rounds: int) -> None:
     print("|---:|---:|---:|---|---:|")
     for width in (256, 512, 1024):
         k_g, k_w = jax.random.split(jax.random.PRNGKey(width))
-        gs = jax.random.normal(k_g, (4, ROWS, width))
-        ws = (jax.random.normal(k_w, (4, width, width)) / math.sqrt(width)).astype(jnp.bfloat16)
+        g = jax.random.normal(k_g, (ROWS, width))
+        w = (jax.random.normal(k_w, (width, width)) / math.sqrt(width)).astype(jnp.bfloat16)
         timers, outputs = {}, {}
         for variant in VARIANTS:
             with input_gradient(variant):
-                # One of 4 inputs per product, so nothing is hoisted out of the scan.
-                run = jax.jit(lambda acc: jax.lax.scan(
-                    lambda a, i: (a + precision.input_gradient(gs[i % 4], ws[i % 4]).sum(), None),
-                    acc, jnp.arange(8))[0])
-                compiled = run.lower(jnp.zeros(())).compile()
-                outputs[variant] = jax.jit(precision.input_gradient).lower(gs[0], ws[0]).compile()(gs[0], ws[0])
-            timers[variant] = bench.timer(compiled, jnp.zeros(()))
+                # The operands are carried through a barrier, so XLA cannot hoist the transposes out of
+                # the scan (as the bench's product rows: hipjax.bench.precision._product_timer).
+                def body(carry, _):
+                    acc, operands = carry
+                    return (acc + precision.input_gradient(*operands).sum(),
+                            jax.lax.optimization_barrier(operands)), None
+
+                run = jax.jit(lambda state: jax.lax.scan(body, state, None, length=8)[0])
+                compiled = run.lower((jnp.zeros(()), (g, w))).compile()
+                outputs[variant] = jax.jit(precision.input_gradient).lower(g, w).compile()(g, w)
+            timers[variant] = bench.timer(compiled, (jnp.zeros(()), (g, w)))
         ms = {v: [s / 8 * 1e3 for s in t] for v, t in timing.interleaved(timers, rounds).items()}
         ratio = [a / b for a, b in zip(ms["weight"], ms["auto"])]
         diff = float(jnp.abs(outputs["weight"] - outputs["auto"]).max())

@@ -1,13 +1,16 @@
 """Issue 16: what one materialised transpose costs on XLA's CPU backend, per element and per dtype.
 
 `hipjax.precision` materialises the transposes of the bf16 backward pass; this times them alone.
-Each call is a scan of R steps; each step transposes one of 4 cycled arrays (passed in as
-arguments, so nothing is folded at compile time or hoisted out of the loop) and sums it. A step
-that only sums the array is timed beside them, and its time is taken off. Rows: the weight of a
+Each call is a scan of R steps; each step transposes an array and sums it. The array is passed
+in as an argument and carried from step to step through a barrier, so nothing is folded at
+compile time or hoisted out of the loop. With `--cycled` each step reads one of 4 stacked arrays
+instead (`a[i % 4]`), as the first version of this script and of the bench's product rows did: the
+transpose then reads a dynamic slice. A step that only sums the array is timed beside them, and
+its time is taken off. Rows: the weight of a
 width-W layer (W x W) in bf16 and float32, the same in 32 x 32 and 16 x 16 tiles (a reshape and
 a 4-d transpose), and a [128, W] activation, the side the input gradient transposes at width 1024.
 
-    python experiments/transpose_cost.py [--width 1024] [--rounds 7]
+    python experiments/transpose_cost.py [--width 1024] [--rounds 7] [--cycled]
 """
 
 from __future__ import annotations
@@ -30,21 +33,25 @@ def tiled_transpose(a: jax.Array, tile: int) -> jax.Array:
     return jax.lax.optimization_barrier(t).reshape(m, n)
 
 
-def row_timer(step, arrays):
+def row_timer(step, arrays, cycled: bool):
     @jax.jit
     def run(state):
-        acc, arrays = state
-        acc = jax.lax.scan(lambda a, i: (a + step(arrays[i % 4]).astype(jnp.float32).sum(), None), acc,
-                           jnp.arange(R))[0]
-        return acc, arrays
+        def body(carry, i):
+            acc, a = carry
+            if cycled:
+                return (acc + step(a[i % 4]).astype(jnp.float32).sum(), a), None
+            return (acc + step(a).astype(jnp.float32).sum(), jax.lax.optimization_barrier(a)), None
 
-    return timing.timer(run, (jnp.zeros(()), arrays))
+        return jax.lax.scan(body, state, jnp.arange(R))[0]
+
+    return timing.timer(run, (jnp.zeros(()), arrays if cycled else arrays[0]))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--width", type=int, default=1024)
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--cycled", action="store_true", help="read one of 4 stacked arrays per step")
     args = ap.parse_args()
     w = args.width
     key = jax.random.PRNGKey(0)
@@ -63,10 +70,10 @@ def main() -> None:
         f"transpose {w}x{w} bf16, 16x16 tiles": (lambda a: tiled_transpose(a, 16), square.astype(jnp.bfloat16), w * w),
         f"transpose 128x{w} bf16": (materialised_transpose, rows.astype(jnp.bfloat16), 128 * w),
     }
-    timers = {name: row_timer(step, arrays) for name, (step, arrays, _) in cases.items()}
+    timers = {name: row_timer(step, arrays, args.cycled) for name, (step, arrays, _) in cases.items()}
     ms = {name: [s / R * 1e3 for s in v] for name, v in timing.interleaved(timers, args.rounds).items()}
     m = timing.machine_info()
-    print(f"# python experiments/transpose_cost.py --width {w} --rounds {args.rounds}")
+    print(f"# python experiments/transpose_cost.py --width {w} --rounds {args.rounds}{' --cycled' if args.cycled else ''}")
     print(f"# {m['cpu']}, {m['cores']} cores, jaxlib {m['jaxlib']}, commit {m['commit']}; median of "
           f"{args.rounds} interleaved rounds, {R} steps per call\n")
     print("| step | ms per step | ms beyond the sum alone | ns per element |")

@@ -52,25 +52,27 @@ class VmappedOneSeed(Program):
 
 
 def _product_timer(layout: str, width: int, rows: int, dtype, key):
-    """R products of one layout per call, each on one of 4 distinct inputs and weights, passed in
-    as arguments. A weight that is a compile-time constant has its transpose folded at compile
-    time, and one that is the same in every step of the scan has it hoisted out of the loop;
-    either way a row would leave out the transpose that the update pays for."""
+    """R products of one layout per call. The operands are passed in as arguments and carried from
+    step to step through a barrier, so that every step computes its transposes afresh as the
+    update does: a weight that is a compile-time constant has its transpose folded at compile
+    time, one that XLA sees unchanged in every step has it hoisted out of the loop, and operands
+    cycled through a stack (`ws[i % 4]`) make every product and transpose read a dynamic slice,
+    which ran them at half speed or below (measured on an AMD EPYC)."""
     k_x, k_w, k_g = jax.random.split(key, 3)
-    xs = jax.random.normal(k_x, (4, rows, width)).astype(dtype)
-    ws = (jax.random.normal(k_w, (4, width, width)) / math.sqrt(width)).astype(dtype)
-    gs = jax.random.normal(k_g, (4, rows, width)).astype(dtype)
+    x = jax.random.normal(k_x, (rows, width)).astype(dtype)
+    w = (jax.random.normal(k_w, (width, width)) / math.sqrt(width)).astype(dtype)
+    g = jax.random.normal(k_g, (rows, width)).astype(dtype)
     r = int(max(4, math.ceil(PRODUCT_FLOPS_PER_CALL / (2.0 * rows * width * width))))
 
     @jax.jit
     def run(state):
-        def body(acc, i):
-            return acc + _product(layout, xs[i % 4], ws[i % 4], gs[i % 4]).sum(), None
+        def body(carry, _):
+            acc, operands = carry
+            return (acc + _product(layout, *operands).sum(), jax.lax.optimization_barrier(operands)), None
 
-        acc, xs, ws, gs = state
-        return jax.lax.scan(body, acc, jnp.arange(r))[0], xs, ws, gs
+        return jax.lax.scan(body, state, None, length=r)[0]
 
-    return timer(run, (jnp.zeros((), jnp.float32), xs, ws, gs)), r * 2.0 * rows * width * width
+    return timer(run, (jnp.zeros((), jnp.float32), (x, w, g))), r * 2.0 * rows * width * width
 
 
 def _product(layout: str, x, w, g):
