@@ -9,8 +9,9 @@ to its bf16 library kernels (AMX / AVX-512-BF16 on Xeons that have them); it con
 operands of any other product to float32 (shared/PITFALLS.md). So the VJP here materialises the
 transposes, and every product of the backward pass is a plain one. How the transpose is
 materialised matters: see `materialised_transpose`. Which array is transposed matters too: XLA's
-CPU transposes cost ~1-2 ns per element whatever the dtype (measured on an AMD EPYC with
-AVX-512-BF16), so the input gradient transposes the smaller side: see `input_gradient`.
+CPU transposes cost about the same per element in either dtype (~0.26 ns in bf16 and ~0.28 in
+float32 on an AMD EPYC, experiments/transpose_cost.py), so the input gradient transposes the
+smaller side: see `input_gradient`.
 
 `tests/test_precision.py` checks the gradients against float64 and float32, which arrays the
 compiled VJP transposes, that no bf16 product of the compiled update contracts a transposed
