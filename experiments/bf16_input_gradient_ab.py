@@ -11,7 +11,7 @@ beside the default ("auto"):
 - the bf16 SAC update at the original's schedule (4 x 32 rows, actor and target every step), N
   updates per call, with the parameters' largest difference after them;
 - the training program (`train_chunk`, one seed) at that schedule, in env-steps/s.
-Each compiled update and program is checked to transpose W x W arrays in one variant only.
+The script counts the W x W transposes of each compiled update and program, per variant.
 
     python experiments/bf16_input_gradient_ab.py [--width 1024] [--rounds 9] [--updates 20] [--no-program]
 """

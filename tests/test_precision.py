@@ -73,6 +73,33 @@ def test_the_bf16_input_gradient_transposes_the_smaller_side(x_shape, outputs, m
     assert transposed() == weight_side
 
 
+def _transposes_in_loop_body(hlo: str) -> int:
+    """Transposes computed inside the body of the (one) while loop of an optimised HLO: in the
+    body itself or in a fusion it calls."""
+    computations = dict(re.findall(r"^(?:ENTRY )?%(\S+) .*?\{\n(.*?)\n\}", hlo, re.S | re.M))
+    body = computations[re.search(r" while\(.*?body=%([\w.\-]+)", hlo).group(1)]
+    called = [computations[name] for name in re.findall(r"calls=%([\w.\-]+)", body)]
+    return sum(text.count(" transpose(") for text in [body, *called])
+
+
+def test_the_benchs_product_rows_transpose_the_weight_in_every_step():
+    """A bench row of the materialised `g @ w.T` must pay for the weight's transpose in every step, as
+    the update does. With a constant weight XLA folds the transpose at compile time, and with an
+    argument that is the same in every step it hoists it out of the loop (both checked here)."""
+    from hipjax.bench import precision as bench_precision
+
+    layout = "g @ w.T, transpose materialised"
+    run, state, _ = bench_precision._product_scan(layout, 64, 16, jnp.bfloat16, jax.random.PRNGKey(0))
+    assert _transposes_in_loop_body(run.lower(state).compile().as_text()) >= 1
+    _, (x, w, g) = state
+
+    def hoisted(acc, w):      # w as an argument, unchanged in every step
+        return jax.lax.scan(lambda a, _: (a + bench_precision._product(layout, x, w, g).sum(), None), acc,
+                            None, length=4)[0]
+
+    assert _transposes_in_loop_body(jax.jit(hoisted).lower(state[0], w).compile().as_text()) == 0
+
+
 def _mlp_loss(precision, outputs=3):
     mlp = networks.MLP((64, 64), outputs, precision=precision)
 

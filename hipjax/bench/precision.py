@@ -51,13 +51,15 @@ class VmappedOneSeed(Program):
         return True
 
 
-def _product_timer(layout: str, width: int, rows: int, dtype, key):
-    """R products of one layout per call. The operands are passed in as arguments and carried from
-    step to step through a barrier, so that every step computes its transposes afresh as the
-    update does: a weight that is a compile-time constant has its transpose folded at compile
-    time, one that XLA sees unchanged in every step has it hoisted out of the loop, and operands
-    cycled through a stack (`ws[i % 4]`) make every product and transpose read a dynamic slice,
-    which ran them at half speed or below (measured on an AMD EPYC)."""
+def _product_scan(layout: str, width: int, rows: int, dtype, key):
+    """(run, state, flops): R products of one layout per call of `run(state) -> state`.
+
+    The operands are passed in as arguments and carried from step to step through a barrier, so
+    that every step computes its transposes afresh as the update does: a weight that is a
+    compile-time constant has its transpose folded at compile time, one that XLA sees unchanged in
+    every step has it hoisted out of the loop, and operands cycled through a stack (`ws[i % 4]`)
+    make every product and transpose read a dynamic slice, which ran them at half speed or below
+    (measured on an AMD EPYC)."""
     k_x, k_w, k_g = jax.random.split(key, 3)
     x = jax.random.normal(k_x, (rows, width)).astype(dtype)
     w = (jax.random.normal(k_w, (width, width)) / math.sqrt(width)).astype(dtype)
@@ -72,7 +74,12 @@ def _product_timer(layout: str, width: int, rows: int, dtype, key):
 
         return jax.lax.scan(body, state, None, length=r)[0]
 
-    return timer(run, (jnp.zeros((), jnp.float32), (x, w, g))), r * 2.0 * rows * width * width
+    return run, (jnp.zeros((), jnp.float32), (x, w, g)), r * 2.0 * rows * width * width
+
+
+def _product_timer(layout: str, width: int, rows: int, dtype, key):
+    run, state, flops = _product_scan(layout, width, rows, dtype, key)
+    return timer(run, state), flops
 
 
 def _product(layout: str, x, w, g):
