@@ -25,7 +25,6 @@ import re
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import hipjax
 from hipjax import bench, precision, trainer
@@ -147,7 +146,8 @@ def main() -> None:
     m = timing.machine_info()
     print(f"# python experiments/bf16_input_gradient_ab.py --width {args.width} --rounds {args.rounds} "
           f"--updates {args.updates}{' --no-program' if args.no_program else ''}")
-    print(f"# {m['cpu']}, {m['cores']} cores, bf16 units: {m['bf16_units']}, jaxlib {m['jaxlib']}, commit {m['commit']}")
+    print(f"# {m['cpu']}, {m['cores']} cores, bf16 units: {m['bf16_units']}, jaxlib {m['jaxlib']}, "
+          f"commit {m['commit']}")
     product_rows(args.rounds)
     update_rows(args.width, args.updates, args.rounds)
     if not args.no_program:

@@ -100,7 +100,8 @@ def main() -> None:
                       f"median {medians[p, w][-1]:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)
     print(f"\noriginal: {torch_line}")
     hipjax_programs = programs[1:]
-    print("\n| width | " + " | ".join(programs) + " | " + " | ".join(f"{p[7:]} / original" for p in hipjax_programs) + " |")
+    print("\n| width | " + " | ".join(programs) + " | "
+          + " | ".join(f"{p[7:]} / original" for p in hipjax_programs) + " |")
     print("|---:|" + "---:|" * len(programs) + "---|" * len(hipjax_programs))
     cell = lambda xs: f"{statistics.median(xs):.0f} ({min(xs):.0f}–{max(xs):.0f})"
     ratio = lambda xs: f"**{statistics.median(xs):.2f}×** ({min(xs):.2f}–{max(xs):.2f})"

@@ -73,7 +73,8 @@ def main() -> None:
     timers = {name: row_timer(step, arrays, args.cycled) for name, (step, arrays, _) in cases.items()}
     ms = {name: [s / R * 1e3 for s in v] for name, v in timing.interleaved(timers, args.rounds).items()}
     m = timing.machine_info()
-    print(f"# python experiments/transpose_cost.py --width {w} --rounds {args.rounds}{' --cycled' if args.cycled else ''}")
+    cycled = " --cycled" if args.cycled else ""
+    print(f"# python experiments/transpose_cost.py --width {w} --rounds {args.rounds}{cycled}")
     print(f"# {m['cpu']}, {m['cores']} cores, jaxlib {m['jaxlib']}, commit {m['commit']}; median of "
           f"{args.rounds} interleaved rounds, {R} steps per call\n")
     print("| step | ms per step | ms beyond the sum alone | ns per element |")
