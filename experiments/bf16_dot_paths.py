@@ -46,15 +46,21 @@ def product_timer(layout, width, dtype, options):
     g = jax.random.normal(k_g, (ROWS, width)).astype(dtype)
     r = max(4, int(2e9 / (2 * ROWS * width * width)))
 
-    def run(acc):
-        # Each product reads an input perturbed by the loop index, so none is hoisted.
-        def body(acc, i):
+    def run(state):
+        # Each product reads inputs perturbed by the loop index, and a weight carried through a
+        # barrier: a constant weight has its transpose folded at compile time, and one that is the
+        # same in every step has it hoisted out of the loop (experiments/results/README.md, Speed,
+        # section 12). Before that section, w was a constant here.
+        def body(carry, i):
+            acc, w = carry
             shift = i.astype(dtype) * jnp.asarray(1e-3, dtype)
-            return acc + jax.nn.relu(dot(*_operands(layout, x + shift, w, g + shift))).sum(), None
-        return jax.lax.scan(body, acc, jnp.arange(r))[0]
+            out = jax.nn.relu(dot(*_operands(layout, x + shift, w, g + shift))).sum()
+            return (acc + out, jax.lax.optimization_barrier(w)), None
+        return jax.lax.scan(body, state, jnp.arange(r))[0]
 
-    compiled = jax.jit(run).lower(jnp.zeros(())).compile(compiler_options=options)
-    return bench.timer(compiled, jnp.zeros(())), r * 2.0 * ROWS * width * width, compiled.as_text()
+    state = (jnp.zeros(()), w)
+    compiled = jax.jit(run).lower(state).compile(compiler_options=options)
+    return bench.timer(compiled, state), r * 2.0 * ROWS * width * width, compiled.as_text()
 
 
 def update_operand_counts(width: int) -> collections.Counter:
