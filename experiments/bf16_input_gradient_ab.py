@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import re
 
 import jax
 import jax.numpy as jnp
@@ -50,8 +49,7 @@ def input_gradient(variant: str):
 
 def transposes_of(hlo: str, elements: int) -> int:
     """How many transposes of arrays of that many elements the optimised HLO holds."""
-    return sum(math.prod(int(d) for d in m.group(1).split(",")) == elements
-               for m in re.finditer(r"= \w+\[([\d,]+)\]\S* transpose\(", hlo))
+    return measure.transposed_sizes(hlo).count(elements)
 
 
 def spread(values) -> str:

@@ -11,6 +11,7 @@ import pytest
 
 import hipjax
 from hipjax import algorithms, conv, networks
+from hipjax.bench.measure import transposed_sizes
 from hipjax.config import ConfigError
 from hipjax.precision import bf16_matmul, transposes_the_cotangent
 
@@ -47,12 +48,6 @@ def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products
         bf16_matmul(x.astype(jnp.bfloat16), w)
 
 
-def _transposed_sizes(hlo: str) -> list[int]:
-    """The element counts of the transposes in optimised HLO, fused ones included."""
-    return sorted(int(np.prod([int(d) for d in m.group(1).split(",")]))
-                  for m in re.finditer(r"= \w+\[([\d,]+)\]\S* transpose\(", hlo))
-
-
 @pytest.mark.parametrize("x_shape, outputs", BOTH_INPUT_GRADIENTS)
 def test_the_bf16_input_gradient_transposes_the_smaller_side(x_shape, outputs, monkeypatch):
     """XLA's CPU transposes cost about the same per element whatever the dtype, and at the paper's
@@ -63,7 +58,7 @@ def test_the_bf16_input_gradient_transposes_the_smaller_side(x_shape, outputs, m
     x, w, g = jnp.ones(x_shape), jnp.ones((inputs, outputs)), jnp.ones(x_shape[:-1] + (outputs,))
 
     def transposed():      # a fresh function each time: jit would reuse the first trace
-        return _transposed_sizes(jax.jit(lambda *a: jax.vjp(bf16_matmul, *a[:2])[1](a[2])).lower(x, w, g)
+        return transposed_sizes(jax.jit(lambda *a: jax.vjp(bf16_matmul, *a[:2])[1](a[2])).lower(x, w, g)
                                  .compile().as_text())
 
     weight_side = sorted([rows * inputs, inputs * outputs])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import time
 
 import jax
@@ -68,6 +69,13 @@ def random_batch(key, shape, obs_spec: jax.ShapeDtypeStruct, action_size: int, m
                       reward=jax.random.normal(k_rew, (t, b)),
                       next_obs=draw(k_next),
                       terminated=jnp.zeros((t, b)), truncated=jnp.zeros((t, b)), member=member)
+
+
+def transposed_sizes(hlo: str) -> list[int]:
+    """The element counts of the transposes in an optimised HLO text, fused ones included, sorted:
+    which arrays a compiled program transposes (hipjax.precision's VJP picks the smaller side)."""
+    return sorted(math.prod(int(d) for d in m.group(1).split(","))
+                  for m in re.finditer(r"= \w+\[([\d,]+)\]\S* transpose\(", hlo))
 
 
 def kernel_shapes(agent) -> dict[tuple[int, int], int]:
