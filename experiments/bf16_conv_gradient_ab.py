@@ -3,9 +3,11 @@
 Times one gradient step of the paper's encoder (4 convs of 32 filters) on [128, 64, 64, 9]
 frames, interleaved, for these forms of the kernel gradient `dk = patches.T @ g`:
 - f32: float32 (the product contracts the patches as they are);
-- bf16: hipjax.conv's bf16 path (the patches converted to bf16, then transposed, flat);
+- bf16: hipjax.conv's bf16 path (hipjax.precision.weight_gradient, which transposes the
+  smaller cotangent: dk = (g.T @ patches).T);
+- bf16, patches transposed: the path before it (the patches converted to bf16, then transposed, flat);
 - bf16, barrier on the transpose: the first form of hipjax.precision.materialised_transpose;
-- bf16, cotangent transposed: dk = (g.T @ patches).T, so the smaller cotangent is transposed;
+- bf16, cotangent transposed: dk = (g.T @ patches).T, written out here (hipjax.conv's form);
 - bf16 patches, patches transposed / cotangent transposed: the patches built from bf16 frames,
   so the 9x-larger patches array is never converted.
 The variants replace the custom VJP's backward rule in this process only; their gradients are
@@ -57,6 +59,7 @@ def backward(patches_from_bf16: bool, transposed: str, transpose=materialised_tr
 VARIANTS = {
     "f32": ("f32", None),
     "bf16 (hipjax.conv)": ("bf16", None),
+    "bf16, patches transposed": ("bf16", backward(False, "patches")),
     "bf16, barrier on the transpose": ("bf16", backward(False, "patches", _barrier_on_the_transpose)),
     "bf16, cotangent transposed": ("bf16", backward(False, "cotangent")),
     "bf16 patches, patches transposed": ("bf16", backward(True, "patches")),

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from hipjax.precision import materialised_transpose
+from hipjax.precision import weight_gradient
 
 GRADIENTS = ("patches", "lax")
 _DIMENSIONS = ("NHWC", "HWIO", "NHWC")
@@ -63,10 +63,8 @@ def _conv_patches_bwd(stride, precision, residuals, g):
     blocks = next(b for b in (16, 8, 4, 2, 1) if rows % b == 0)
     p = patches(x, (kh, kw), stride, (ho, wo)).reshape(blocks, rows // blocks, kh * kw * cin)
     g_blocks = g.reshape(blocks, rows // blocks, cout)
-    if precision == "bf16":     # the transpose materialised, so the product is a plain one (hipjax.precision)
-        p_t = materialised_transpose(p.astype(jnp.bfloat16))
-        dk = lax.dot_general(p_t, g_blocks.astype(jnp.bfloat16), (((2,), (1,)), ((0,), (0,))),
-                             preferred_element_type=jnp.float32).sum(0)
+    if precision == "bf16":     # plain products; the cotangent's O channels are fewer than the patches' kh·kw·C
+        dk = weight_gradient(p, g_blocks).sum(0)
     else:
         dk = lax.dot_general(p, g_blocks, (((1,), (1,)), ((0,), (0,)))).sum(0)
     return dx.astype(x.dtype), dk.reshape(kernel.shape).astype(kernel.dtype)

@@ -10,8 +10,8 @@ operands of any other product to float32 (shared/PITFALLS.md). So the VJP here m
 transposes, and every product of the backward pass is a plain one. How the transpose is
 materialised matters: see `materialised_transpose`. Which array is transposed matters too: XLA's
 CPU transposes cost about the same per element in either dtype (~0.26 ns in bf16 and ~0.28 in
-float32 on an AMD EPYC, experiments/transpose_cost.py), so the input gradient transposes the
-smaller side: see `input_gradient`.
+float32 on an AMD EPYC, experiments/transpose_cost.py), so each gradient transposes the smaller
+side: see `input_gradient` and `weight_gradient`.
 
 `tests/test_precision.py` checks the gradients against float64 and float32, which arrays the
 compiled VJP transposes, that no bf16 product of the compiled update contracts a transposed
@@ -41,9 +41,10 @@ def cpu_bf16_units() -> tuple[str, ...] | None:
 
 
 def _plain_dot(a: jax.Array, b: jax.Array) -> jax.Array:
-    """[N, K] @ [K, M] in bf16, accumulated in float32."""
-    return jax.lax.dot_general(a.astype(jnp.bfloat16), b.astype(jnp.bfloat16), (((1,), (0,)), ((), ())),
-                               preferred_element_type=jnp.float32)
+    """[..., N, K] @ [..., K, M] in bf16 (shared leading axes), accumulated in float32."""
+    batch = tuple(range(a.ndim - 2))
+    return jax.lax.dot_general(a.astype(jnp.bfloat16), b.astype(jnp.bfloat16),
+                               (((a.ndim - 1,), (b.ndim - 2,)), (batch, batch)), preferred_element_type=jnp.float32)
 
 
 def materialised_transpose(a: jax.Array) -> jax.Array:
@@ -86,6 +87,25 @@ def transposes_the_cotangent(n: int, k: int, m: int) -> bool:
     return n * (m + k) < k * m
 
 
+def weight_gradient_transposes_the_cotangent(n: int, k: int, m: int) -> bool:
+    """Whether the weight gradient x.T @ g of [n, k] @ [k, m] transposes its cotangent and output
+    (n·m + k·m elements) rather than x (n·k): a convolution's kernel gradient, whose patches
+    have 9x the cotangent's channels, and a dense layer of few outputs. Ties keep x's transpose."""
+    return m * (n + k) < n * k
+
+
+def weight_gradient(rows: jax.Array, g_rows: jax.Array) -> jax.Array:
+    """rows.T @ g, [..., K, N] @ [..., N, M] (shared leading axes), as plain bf16 products that
+    transpose whichever side is smaller."""
+    (n, k), m = rows.shape[-2:], g_rows.shape[-1]
+    rows, g_rows = rows.astype(jnp.bfloat16), g_rows.astype(jnp.bfloat16)
+    if not weight_gradient_transposes_the_cotangent(n, k, m):
+        return _plain_dot(materialised_transpose(rows), g_rows)              # [K, N] @ [N, M]
+    # (g.T @ x).T, behind the barrier that input_gradient explains.
+    dw_t = jax.lax.optimization_barrier(_plain_dot(materialised_transpose(g_rows), rows))
+    return materialised_transpose(dw_t)                                      # [M, N] @ [N, K], then .T
+
+
 def input_gradient(g_rows: jax.Array, wb: jax.Array) -> jax.Array:
     """g [N, M] @ w.T [M, K] as plain products, transposing whichever side is smaller."""
     (n, m), k = g_rows.shape, wb.shape[0]
@@ -102,8 +122,7 @@ def _bf16_matmul_bwd(residuals, g):
     xb, wb = residuals
     rows = xb.reshape(-1, xb.shape[-1])
     g_rows = g.reshape(-1, g.shape[-1])
-    dw = _plain_dot(materialised_transpose(rows), g_rows)          # [K, N] @ [N, M]
-    return input_gradient(g_rows, wb).reshape(xb.shape), dw
+    return input_gradient(g_rows, wb).reshape(xb.shape), weight_gradient(rows, g_rows)
 
 
 _bf16_matmul.defvjp(_bf16_matmul_fwd, _bf16_matmul_bwd)

@@ -13,22 +13,28 @@ import hipjax
 from hipjax import algorithms, conv, networks
 from hipjax.bench.measure import transposed_sizes
 from hipjax.config import ConfigError
-from hipjax.precision import bf16_matmul, transposes_the_cotangent
+from hipjax.precision import bf16_matmul, transposes_the_cotangent, weight_gradient_transposes_the_cotangent
 
 
 def _rounded(x) -> np.ndarray:
     return np.asarray(jnp.asarray(x).astype(jnp.bfloat16).astype(jnp.float32), np.float64)
 
 
-# (x's shape, w's outputs): the input gradient transposes the weight in the first, the cotangent
-# and the output in the second (16 rows through 96 -> 80).
-BOTH_INPUT_GRADIENTS = [((3, 40, 96), 24), ((2, 8, 96), 80)]
+# (x's shape, w's outputs). The first, 120 rows through 96 -> 24: the input gradient transposes
+# the weight, the weight gradient the cotangent and its output. The second, 16 rows through
+# 96 -> 80: the input gradient transposes the cotangent and its output, the weight gradient x.
+BOTH_GRADIENT_SIDES = [((3, 40, 96), 24), ((2, 8, 96), 80)]
 
 
-@pytest.mark.parametrize("x_shape, outputs", BOTH_INPUT_GRADIENTS)
+def _sides(rows, inputs, outputs) -> tuple[bool, bool]:
+    return (transposes_the_cotangent(rows, inputs, outputs),
+            weight_gradient_transposes_the_cotangent(rows, inputs, outputs))
+
+
+@pytest.mark.parametrize("x_shape, outputs", BOTH_GRADIENT_SIDES)
 def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products(x_shape, outputs):
     rows, inputs = int(np.prod(x_shape[:-1])), x_shape[-1]
-    assert transposes_the_cotangent(rows, inputs, outputs) == (outputs == 80)
+    assert _sides(rows, inputs, outputs) == ((False, True) if outputs == 24 else (True, False))
     k = jax.random.split(jax.random.PRNGKey(0), 3)
     x, w = jax.random.normal(k[0], x_shape), jax.random.normal(k[1], (inputs, outputs))
     g = jax.random.normal(k[2], x_shape[:-1] + (outputs,))
@@ -48,12 +54,13 @@ def test_bf16_matmul_and_its_gradients_are_float32_sums_of_bf16_rounded_products
         bf16_matmul(x.astype(jnp.bfloat16), w)
 
 
-@pytest.mark.parametrize("x_shape, outputs", BOTH_INPUT_GRADIENTS)
-def test_the_bf16_input_gradient_transposes_the_smaller_side(x_shape, outputs, monkeypatch):
+@pytest.mark.parametrize("x_shape, outputs", BOTH_GRADIENT_SIDES)
+def test_the_bf16_gradients_transpose_the_smaller_side(x_shape, outputs, monkeypatch):
     """XLA's CPU transposes cost about the same per element whatever the dtype, and at the paper's
-    width the weight (1024 x 1024) is 8x the cotangent (128 x 1024). The compiled VJP transposes
-    x for the weight gradient, and for the input gradient either w or, where that is larger, the
-    cotangent and the product's output; with the choice forced to the weight it transposes w."""
+    width the weight (1024 x 1024) is 8x the cotangent (128 x 1024). The compiled VJP's input
+    gradient transposes w or, where that is larger, the cotangent and the product's output; its
+    weight gradient x or, where that is larger, the cotangent and its output. With both choices
+    forced to the weight's and x's sides it transposes w and x."""
     rows, inputs = int(np.prod(x_shape[:-1])), x_shape[-1]
     x, w, g = jnp.ones(x_shape), jnp.ones((inputs, outputs)), jnp.ones(x_shape[:-1] + (outputs,))
 
@@ -61,11 +68,13 @@ def test_the_bf16_input_gradient_transposes_the_smaller_side(x_shape, outputs, m
         return transposed_sizes(jax.jit(lambda *a: jax.vjp(bf16_matmul, *a[:2])[1](a[2])).lower(x, w, g)
                                  .compile().as_text())
 
-    weight_side = sorted([rows * inputs, inputs * outputs])
-    if transposes_the_cotangent(rows, inputs, outputs):
-        assert transposed() == sorted([rows * inputs, rows * outputs, rows * inputs])
-        monkeypatch.setattr(hipjax.precision, "transposes_the_cotangent", lambda n, k, m: False)
-    assert transposed() == weight_side
+    input_side, weight_side = _sides(rows, inputs, outputs)
+    expected = ([rows * outputs, rows * inputs] if input_side else [inputs * outputs]) + \
+        ([rows * outputs, inputs * outputs] if weight_side else [rows * inputs])
+    assert transposed() == sorted(expected)
+    monkeypatch.setattr(hipjax.precision, "transposes_the_cotangent", lambda n, k, m: False)
+    monkeypatch.setattr(hipjax.precision, "weight_gradient_transposes_the_cotangent", lambda n, k, m: False)
+    assert transposed() == sorted([rows * inputs, inputs * outputs])
 
 
 def _transposes_in_loop_body(hlo: str) -> int:
@@ -224,6 +233,48 @@ def test_a_pixel_encoder_in_bf16_has_the_gradients_of_autodiff_through_bf16_conv
     assert all(0 < e < 0.15 for e in rel(("patches", "f32"), ("patches", "bf16")))
     with pytest.raises(ValueError, match="unknown convolution gradient"):
         conv.conv2d(jnp.ones((1, 5, 5, 1)), jnp.ones((3, 3, 1, 1)), gradient="fft", precision="bf16")
+
+
+def _conv_float64(x, kernel, g, stride):
+    """A VALID convolution's kernel and input gradients in float64 loops over the kernel's taps."""
+    kh, kw = kernel.shape[:2]
+    ho, wo = g.shape[1:3]
+    dk, dx = np.zeros(kernel.shape), np.zeros(x.shape)
+    for i in range(kh):
+        for j in range(kw):
+            window = (slice(None), slice(i, i + stride * (ho - 1) + 1, stride),
+                      slice(j, j + stride * (wo - 1) + 1, stride))
+            dk[i, j] = np.einsum("nhwc,nhwo->co", x[window], g)
+            dx[window] += np.einsum("nhwo,co->nhwc", g, kernel[i, j])
+    return dk, dx
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_the_bf16_kernel_gradient_transposes_the_cotangent_not_the_patches(stride, monkeypatch):
+    """The patches (kh·kw·C columns) are 9x larger than the cotangent (O) in the encoder's 3x3
+    convolutions of 32 filters; the bf16 kernel gradient transposes the cotangent and the small
+    [O, kh·kw·C] output. Either way the gradients are float32 sums of the bf16-rounded inputs'
+    products (a float64 reference), and the patches are never transposed but where forced."""
+    k = jax.random.split(jax.random.PRNGKey(3), 3)
+    x, kernel = jax.random.normal(k[0], (4, 11, 11, 8)), jax.random.normal(k[1], (3, 3, 8, 8))
+    y = conv.conv2d(x, kernel, stride, precision="bf16")
+    g = jax.random.normal(k[2], y.shape)
+    n, ho, wo, _ = y.shape
+    rows, columns = n * ho * wo, 9 * 8
+    dk_want, dx_want = _conv_float64(_rounded(x), _rounded(kernel), _rounded(g), stride)
+
+    def gradients_and_transposes():     # a fresh function each time: jit would reuse the first trace
+        f = jax.jit(lambda a, b, c: jax.vjp(lambda u, v: conv.conv2d(u, v, stride, precision="bf16"), a, b)[1](c))
+        return f(x, kernel, g), transposed_sizes(f.lower(x, kernel, g).compile().as_text())
+
+    for forced in (False, True):
+        if forced:
+            monkeypatch.setattr(hipjax.precision, "weight_gradient_transposes_the_cotangent", lambda n, k, m: False)
+        (dx, dk), transposed = gradients_and_transposes()
+        np.testing.assert_allclose(dk, dk_want, rtol=0, atol=1e-4 * np.abs(dk_want).max())
+        np.testing.assert_allclose(dx, dx_want, rtol=0, atol=1e-4 * np.abs(dx_want).max())
+        assert (rows * columns in transposed) == forced, transposed
+        assert (rows * 8 in transposed) == (not forced), transposed
 
 
 def test_precision_reaches_every_agents_networks_and_unknown_values_are_refused():
