@@ -4,7 +4,9 @@ and evaluation traced with `jax.eval_shape` (tests/test_every_family.py's config
     python experiments/trace_time.py [--env walker_run_v1] [--seeds 1]
 
 Prints the seconds per algorithm and the total. The first algorithm also pays for MJX's traces
-that later programs reuse.
+that later programs reuse. `--batching` instead traces the family's reset of its training members
+twice in each of three vmap contexts (the members alone, with 2 envs per member, and under an
+outer vmap of 3): the reset's own trace is cached, and its batching per context is what remains.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import sys
 import time
 
 import jax
+import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
 
@@ -28,8 +31,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", default="walker_run_v1")
     ap.add_argument("--seeds", type=int, default=1, help="runs per program (the grid's 1; 2 traces the runs axis)")
+    ap.add_argument("--batching", action="store_true", help="time the reset's batching per vmap context instead")
     args = ap.parse_args()
     family = envs.make(args.env)
+    if args.batching:
+        return batching(family)
     start = time.perf_counter()
     for algo in ALGOS:
         t0 = time.perf_counter()
@@ -42,6 +48,24 @@ def main() -> None:
         t3 = time.perf_counter()
         print(f"{algo:<16} init {t1 - t0:.2f} s, chunk {t2 - t1:.2f} s, evaluation {t3 - t2:.2f} s", flush=True)
     print(f"total {time.perf_counter() - start:.1f} s ({args.env}, seeds {args.seeds})")
+
+
+def batching(family) -> None:
+    members = (1, 2, 5, 6)           # B, C, F, G: the training members
+    model, _ = family.members_model(members)
+    ids = np.arange(len(members))
+    contexts = {
+        "members": lambda k: family.reset_members(model, k, ids),
+        "members x 2 envs": lambda k: family.reset_members(model, k, ids, 2),
+        "outer vmap of 3": lambda k: jax.vmap(lambda kk: family.reset_members(model, kk, ids))(jax.random.split(k, 3)),
+    }
+    for name, fn in contexts.items():
+        seconds = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            jax.eval_shape(lambda k, fn=fn: fn(k), jax.random.PRNGKey(0))     # a new function: no outer cache
+            seconds.append(time.perf_counter() - t0)
+        print(f"{name:<18} first trace {seconds[0]:.2f} s, again {seconds[1]:.2f} s", flush=True)
 
 
 if __name__ == "__main__":
