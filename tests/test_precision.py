@@ -319,7 +319,7 @@ def _batch(algo, cfg):
     return algo.random_batch(jax.random.PRNGKey(1), batch) if algo.random_batch else batch
 
 
-def test_bf16_on_a_cpu_without_bf16_units_is_warned_about(monkeypatch):
+def test_bf16_on_a_cpu_without_bf16_units_and_bf16_pixel_agents_are_warned_about(monkeypatch):
     from hipjax import precision, trainer
 
     config = hipjax.Config(env=hipjax.EnvConfig(name="cartpole_swingup_v0"), sac=hipjax.SACConfig(precision="bf16"))
@@ -328,3 +328,7 @@ def test_bf16_on_a_cpu_without_bf16_units_is_warned_about(monkeypatch):
     monkeypatch.setattr(precision, "cpu_bf16_units", lambda: ("amx_bf16",))
     assert not any("bf16" in w for w in trainer.schedule_warnings(config))
     assert not any("bf16" in w for w in trainer.schedule_warnings(hipjax.replace(config, **{"sac.precision": "f32"})))
+    # Pixel agents' updates run slower in bf16 even with the units (experiments/pixel_update_precision.py).
+    pixels = hipjax.replace(config, **{"env.obs": "pixels"})
+    assert any("pixel updates run slower than in f32" in w for w in trainer.schedule_warnings(pixels))
+    assert not any("bf16" in w for w in trainer.schedule_warnings(hipjax.replace(pixels, **{"sac.precision": "f32"})))
