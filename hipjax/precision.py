@@ -94,6 +94,14 @@ def weight_gradient_transposes_the_cotangent(n: int, k: int, m: int) -> bool:
     return m * (n + k) < n * k
 
 
+def _transposed_plain_dot(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(a @ b).T as a plain product and a materialised transpose of its output. The barrier keeps
+    XLA from folding the output's transpose into the product, which leaves the bf16 product outside
+    the library kernels, where it cannot run ("Unsupported element type for DotThunk::Execute:
+    BF16 x BF16 = F32")."""
+    return materialised_transpose(jax.lax.optimization_barrier(_plain_dot(a, b)))
+
+
 def weight_gradient(rows: jax.Array, g_rows: jax.Array) -> jax.Array:
     """rows.T @ g, [..., K, N] @ [..., N, M] (shared leading axes), as plain bf16 products that
     transpose whichever side is smaller."""
@@ -101,9 +109,7 @@ def weight_gradient(rows: jax.Array, g_rows: jax.Array) -> jax.Array:
     rows, g_rows = rows.astype(jnp.bfloat16), g_rows.astype(jnp.bfloat16)
     if not weight_gradient_transposes_the_cotangent(n, k, m):
         return _plain_dot(materialised_transpose(rows), g_rows)              # [K, N] @ [N, M]
-    # (g.T @ x).T, behind the barrier that input_gradient explains.
-    dw_t = jax.lax.optimization_barrier(_plain_dot(materialised_transpose(g_rows), rows))
-    return materialised_transpose(dw_t)                                      # [M, N] @ [N, K], then .T
+    return _transposed_plain_dot(materialised_transpose(g_rows), rows)       # ([M, N] @ [N, K]).T
 
 
 def input_gradient(g_rows: jax.Array, wb: jax.Array) -> jax.Array:
@@ -111,11 +117,7 @@ def input_gradient(g_rows: jax.Array, wb: jax.Array) -> jax.Array:
     (n, m), k = g_rows.shape, wb.shape[0]
     if not transposes_the_cotangent(n, k, m):
         return _plain_dot(g_rows, materialised_transpose(wb))                # [N, M] @ [M, K]
-    # (w @ g.T).T: the barrier keeps XLA from folding the output's transpose into the product,
-    # which leaves the bf16 product outside the library kernels, where it cannot run ("Unsupported
-    # element type for DotThunk::Execute: BF16 x BF16 = F32").
-    dx_t = jax.lax.optimization_barrier(_plain_dot(wb, materialised_transpose(g_rows.astype(jnp.bfloat16))))
-    return materialised_transpose(dx_t)                                      # [K, M] @ [M, N], then .T
+    return _transposed_plain_dot(wb, materialised_transpose(g_rows.astype(jnp.bfloat16)))   # ([K, M] @ [M, N]).T
 
 
 def _bf16_matmul_bwd(residuals, g):

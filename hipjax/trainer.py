@@ -82,14 +82,16 @@ def schedule_warnings(config: Config) -> list[str]:
     if config.eval_every > config.steps:
         out.append(f"eval_every ({config.eval_every}) > steps ({config.steps}): the only evaluation is the "
                    "one at the end")
-    if config.sac.precision == "bf16" and jax.default_backend() == "cpu" and precision.cpu_bf16_units() == ():
-        out.append("sac.precision=bf16 on a CPU without bf16 matrix units (no amx_bf16 or avx512_bf16 flag): XLA "
-                   "converts every bf16 operand back to float32, so this run is slower than in f32, with bf16's "
-                   "rounding; use --sac.precision f32 here (README, Precision)")
-    elif config.sac.precision == "bf16" and jax.default_backend() == "cpu" and config.env.obs != "state":
-        out.append(f"sac.precision=bf16 with env.obs={config.env.obs}: on a CPU the convolutions gain nothing from "
-                   "bf16 and its gradient products cost more, so pixel updates run slower than in f32 (0.71-0.89x "
-                   "measured on an AMD EPYC with avx512_bf16); use --sac.precision f32 (README, Precision)")
+    if config.sac.precision == "bf16" and jax.default_backend() == "cpu":
+        if precision.cpu_bf16_units() == ():
+            out.append("sac.precision=bf16 on a CPU without bf16 matrix units (no amx_bf16 or avx512_bf16 flag): "
+                       "XLA converts every bf16 operand back to float32, so this run is slower than in f32, with "
+                       "bf16's rounding; use --sac.precision f32 here (README, Precision)")
+        elif config.env.obs != "state":
+            out.append(f"sac.precision=bf16 with env.obs={config.env.obs}: on a CPU the convolutions gain nothing "
+                       "from bf16 and its gradient products cost more, so pixel updates run slower than in f32 "
+                       "(0.71-0.89x measured on an AMD EPYC with avx512_bf16); use --sac.precision f32 (README, "
+                       "Precision)")
     own = {k: v for k, v in REGISTRY[config.algo].defaults.items() if config_lib.get(config, k) != v}
     if own:
         out.append(f"{config.algo} runs with " + ", ".join(f"{k}={config_lib.get(config, k)!r}" for k in own)
