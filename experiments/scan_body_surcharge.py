@@ -1,0 +1,207 @@
+"""Where the scan-body surcharge comes from (issue 16, item 5): the simulation and the update cost
+more in one scan body than apart (profile_program.py section 5). This script measures that
+surcharge under runtime settings that can only be set per process, in child processes run in
+round-robin rounds, so that each setting's surcharge is taken within its own process (as a
+difference of interleaved calls) and the settings meet the machine's drift alike.
+
+Settings:
+  default         the process as the bench runs it;
+  eigen_off       XLA_FLAGS=--xla_cpu_multi_thread_eigen=false: XLA's matmuls on the calling thread;
+  one_core        `taskset -c 0`: the whole process on one core.
+In each child, K-step scans of walker_run_v1 SAC's pieces (no encoder φ, batch 4 x 128, width 256,
+the bench's shapes), timed in interleaved rounds:
+  simulation             the 4-member family step on random actions;
+  update                 `algo.update` on a fixed random batch;
+  simulation + update    both in one body, independent of each other (XLA may overlap them);
+  simulation -> update   both in one body, the update's batch read after the env step (as in the
+                         program, where the update samples the replay the step wrote to);
+  simulation, busy core  the simulation alone while a Python thread spins on the other core.
+surcharge = (both in one body) - simulation - update, per loop step, for either body.
+
+`--cache MB,MB,...` instead asks whether the surcharge is the caches: in this process, the
+simulation is paired with a plain stream over a carried float32 array of each size (one fused
+elementwise pass, no hipjax code), read after the env step, in place of the update. A stream
+that fits this core's L2 (2 MiB here) leaves the simulation's code and data in it; a larger one
+evicts them on every loop step.
+
+    python experiments/scan_body_surcharge.py [--processes 2] [--rounds 3] [--steps 200] [--out FILE]
+    python experiments/scan_body_surcharge.py --cache 0.25,1,4,16 [--rounds 4] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+
+SETTINGS = {"default": ({}, []), "eigen_off": ({"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}, []),
+            "one_core": ({}, ["taskset", "-c", "0"])}
+
+
+def _program(steps: int):
+    import hipjax
+    from hipjax import bench, trainer
+
+    return trainer.build(bench.bench_config(hipjax.replace(hipjax.Config(), **{"sac.encoder": "none"}), steps))
+
+
+def cache_child(steps: int, rounds: int, sizes_mb: list[float]) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from hipjax import bench
+
+    program = _program(steps)
+    fam, members = program.family, program.train_members
+
+    def runner(simulate: bool, elements: int):
+        env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
+
+        @jax.jit
+        def run(carry):
+            env, x, key = carry
+            key, sub = jax.random.split(key)
+
+            def body(c, k):
+                env, x = c
+                if simulate:
+                    action = jax.random.uniform(k, (len(members), fam.action_size), minval=-1, maxval=1)
+                    env = fam.step_members(program.train_model, env, action, auto_reset=False)
+                if elements:
+                    after_step = jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0)
+                    x = x * 0.999 + after_step
+                return (env, x), None
+            (env, x), _ = jax.lax.scan(body, (env, x), jax.random.split(sub, steps))
+            return env, x, key
+        x = jnp.ones((max(elements, 1),), jnp.float32)
+        return bench.timer(run, (env, x, jax.random.PRNGKey(2)))
+
+    timers = {"simulation": runner(True, 0)}
+    for mb in sizes_mb:
+        n = int(mb * 2**20) // 4
+        timers[f"stream {mb:g} MiB"] = runner(False, n)
+        timers[f"simulation -> stream {mb:g} MiB"] = runner(True, n)
+    samples = bench.interleaved(timers, rounds)
+    surcharge = {f"{mb:g} MiB": [(b - s - a) / steps * 1e3 for s, a, b in
+                                 zip(samples["simulation"], samples[f"stream {mb:g} MiB"],
+                                     samples[f"simulation -> stream {mb:g} MiB"])] for mb in sizes_mb}
+    return {"seconds": samples, "surcharge_ms_per_step": surcharge}
+
+
+def child(steps: int, rounds: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from hipjax import bench
+
+    program = _program(steps)
+    cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
+    batch = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
+                               fam.action_size, members)
+
+    def body_runner(simulate: bool, update: bool, dependent: bool = False):
+        env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
+        agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
+
+        @jax.jit
+        def run(carry):
+            env, agent, key, step = carry
+            key, sub = jax.random.split(key)
+
+            def body(c, k):
+                env, agent, step = c
+                k_act, k_update = jax.random.split(k)
+                if simulate:
+                    action = jax.random.uniform(k_act, (len(members), fam.action_size), minval=-1, maxval=1)
+                    env = fam.step_members(program.train_model, env, action, auto_reset=False)
+                if update:
+                    # A zero that XLA cannot fold away orders the update after the env step.
+                    after_step = jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0) if dependent else 0.0
+                    b = batch.replace(obs=batch.obs + after_step) if dependent else batch
+                    agent = algo.update(agent, b, k_update, step)[0]
+                return (env, agent, step + 1), None
+            (env, agent, step), _ = jax.lax.scan(body, (env, agent, step), jax.random.split(sub, steps))
+            return env, agent, key, step
+        return bench.timer(run, (env, agent, jax.random.PRNGKey(2), jnp.int32(0)))
+
+    timers = {"simulation": body_runner(True, False), "update": body_runner(False, True),
+              "simulation + update": body_runner(True, True),
+              "simulation -> update": body_runner(True, True, dependent=True)}
+    sim = timers["simulation"]
+    stop = threading.Event()
+
+    def busy_simulation() -> float:
+        def spin():
+            while not stop.is_set():
+                pass
+        stop.clear()
+        thread = threading.Thread(target=spin)
+        thread.start()
+        try:
+            return sim()
+        finally:
+            stop.set()
+            thread.join()
+    timers["simulation, busy core"] = busy_simulation
+    samples = bench.interleaved(timers, rounds)
+    surcharge = {body: [(b - s - u) / steps * 1e3 for s, u, b in
+                        zip(samples["simulation"], samples["update"], samples[body])]
+                 for body in ("simulation + update", "simulation -> update")}
+    return {"seconds": samples, "surcharge_ms_per_step": surcharge,
+            "affinity": sorted(os.sched_getaffinity(0)), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "devices": [str(d) for d in jax.devices()], "numpy": np.__version__}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--processes", type=int, default=2, help="child processes per setting, round-robin")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds in each child")
+    parser.add_argument("--steps", type=int, default=200, help="loop steps per timed scan")
+    parser.add_argument("--out", default=None, help="write the record (JSON) here")
+    parser.add_argument("--cache", default=None, help="MiB,MiB,...: the simulation beside plain streams, here")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(child(args.steps, args.rounds)))
+        return
+    if args.cache:
+        result = cache_child(args.steps, args.rounds, [float(v) for v in args.cache.split(",")])
+        for name, values in result["surcharge_ms_per_step"].items():
+            s = result["seconds"]
+            med = lambda k: sorted(s[k])[len(s[k]) // 2] / args.steps * 1e3
+            print(f"stream {name:<9} alone {med('stream ' + name):.3f} ms/step, after the simulation "
+                  f"{med('simulation -> stream ' + name):.3f} (simulation {med('simulation'):.3f}); surcharge per "
+                  "round " + ", ".join(f"{v:.3f}" for v in values), flush=True)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump({"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds,
+                           **result}, f, indent=1)
+        return
+    record = {"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds,
+              "children": []}
+    for p in range(args.processes):
+        for name, (env, prefix) in SETTINGS.items():
+            out = subprocess.run([*prefix, sys.executable, __file__, "--child", "--steps", str(args.steps),
+                                  "--rounds", str(args.rounds)], env={**os.environ, **env},
+                                 capture_output=True, text=True, check=False)
+            if out.returncode != 0:
+                sys.exit(f"{name} child failed:\n{out.stderr[-3000:]}")
+            result = json.loads(out.stdout.strip().splitlines()[-1])
+            record["children"].append({"setting": name, "process": p, **result})
+            s = result["seconds"]
+            med = lambda k: sorted(s[k])[len(s[k]) // 2] / args.steps * 1e3
+            print(f"{name:<10} process {p}: ms/step, medians: " + ", ".join(f"{k} {med(k):.2f}" for k in s)
+                  + "; surcharge per round: " + "; ".join(f"{k} " + ", ".join(f"{v:.2f}" for v in vs)
+                                                          for k, vs in result["surcharge_ms_per_step"].items()),
+                  flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(record, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
