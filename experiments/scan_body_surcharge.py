@@ -22,10 +22,12 @@ surcharge = (both in one body) - simulation - update, per loop step, for either 
 simulation is paired with a plain stream over a carried float32 array of each size (one fused
 elementwise pass, no hipjax code), read after the env step, in place of the update. A stream
 that fits this core's L2 (2 MiB here) leaves the simulation's code and data in it; a larger one
-evicts them on every loop step.
+evicts them on every loop step. `--widths W,...` puts that to the update itself: the program-order
+body at each network width, beside the bytes its update holds (`compiled.memory_analysis()`).
 
     python experiments/scan_body_surcharge.py [--processes 2] [--rounds 3] [--steps 200] [--out FILE]
     python experiments/scan_body_surcharge.py --cache 0.25,1,4,16 [--rounds 4] [--out FILE]
+    python experiments/scan_body_surcharge.py --widths 64,256,1024 [--rounds 4] [--out FILE]
 """
 
 from __future__ import annotations
@@ -41,11 +43,12 @@ SETTINGS = {"default": ({}, []), "eigen_off": ({"XLA_FLAGS": "--xla_cpu_multi_th
             "one_core": ({}, ["taskset", "-c", "0"])}
 
 
-def _program(steps: int):
+def _program(steps: int, width: int = 256):
     import hipjax
     from hipjax import bench, trainer
 
-    return trainer.build(bench.bench_config(hipjax.replace(hipjax.Config(), **{"sac.encoder": "none"}), steps))
+    cfg = hipjax.replace(hipjax.Config(), **{"sac.encoder": "none", "sac.hidden": (width, width)})
+    return trainer.build(bench.bench_config(cfg, steps))
 
 
 def cache_child(steps: int, rounds: int, sizes_mb: list[float]) -> dict:
@@ -91,46 +94,85 @@ def cache_child(steps: int, rounds: int, sizes_mb: list[float]) -> dict:
     return {"seconds": samples, "surcharge_ms_per_step": surcharge}
 
 
-def child(steps: int, rounds: int) -> dict:
+def _body_timer(program, simulate: bool, update: bool, dependent: bool = False):
+    """A timed K-step scan of the family step and/or `algo.update` on a fixed random batch."""
     import jax
     import jax.numpy as jnp
+
+    from hipjax import bench
+
+    cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
+    steps = cfg.chunk_steps
+    batch = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
+                               fam.action_size, members)
+    env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
+    agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
+
+    @jax.jit
+    def run(carry):
+        env, agent, key, step = carry
+        key, sub = jax.random.split(key)
+
+        def body(c, k):
+            env, agent, step = c
+            k_act, k_update = jax.random.split(k)
+            if simulate:
+                action = jax.random.uniform(k_act, (len(members), fam.action_size), minval=-1, maxval=1)
+                env = fam.step_members(program.train_model, env, action, auto_reset=False)
+            if update:
+                # A zero that XLA cannot fold away orders the update after the env step.
+                after_step = jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0) if dependent else 0.0
+                b = batch.replace(obs=batch.obs + after_step) if dependent else batch
+                agent = algo.update(agent, b, k_update, step)[0]
+            return (env, agent, step + 1), None
+        (env, agent, step), _ = jax.lax.scan(body, (env, agent, step), jax.random.split(sub, steps))
+        return env, agent, key, step
+    return bench.timer(run, (env, agent, jax.random.PRNGKey(2), jnp.int32(0)))
+
+
+def _update_bytes(program) -> dict:
+    """What one update holds: its arguments (agent state and batch) and its temporaries, in MB."""
+    import jax
+    import jax.numpy as jnp
+
+    from hipjax import bench
+
+    cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
+    batch = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
+                               fam.action_size, members)
+    agent = jax.eval_shape(algo.init, jax.random.PRNGKey(0))
+    m = jax.jit(lambda a, b: algo.update(a, b, jax.random.PRNGKey(0), jnp.int32(0))[0]).lower(
+        agent, batch).compile().memory_analysis()
+    return {"arguments_mb": m.argument_size_in_bytes / 1e6, "temporaries_mb": m.temp_size_in_bytes / 1e6}
+
+
+def width_child(steps: int, rounds: int, widths: list[int]) -> dict:
+    """The program-order body at several network widths: its surcharge against the update's bytes."""
+    from hipjax import bench
+
+    programs = {w: _program(steps, w) for w in widths}
+    timers = {"simulation": _body_timer(programs[widths[0]], True, False)}
+    for w, program in programs.items():
+        timers[f"update w{w}"] = _body_timer(program, False, True)
+        timers[f"simulation -> update w{w}"] = _body_timer(program, True, True, dependent=True)
+    samples = bench.interleaved(timers, rounds)
+    surcharge = {f"w{w}": [(b - s - u) / steps * 1e3 for s, u, b in
+                           zip(samples["simulation"], samples[f"update w{w}"], samples[f"simulation -> update w{w}"])]
+                 for w in widths}
+    return {"seconds": samples, "surcharge_ms_per_step": surcharge,
+            "update_bytes": {f"w{w}": _update_bytes(p) for w, p in programs.items()}}
+
+
+def child(steps: int, rounds: int) -> dict:
+    import jax
     import numpy as np
 
     from hipjax import bench
 
     program = _program(steps)
-    cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
-    batch = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
-                               fam.action_size, members)
-
-    def body_runner(simulate: bool, update: bool, dependent: bool = False):
-        env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
-        agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
-
-        @jax.jit
-        def run(carry):
-            env, agent, key, step = carry
-            key, sub = jax.random.split(key)
-
-            def body(c, k):
-                env, agent, step = c
-                k_act, k_update = jax.random.split(k)
-                if simulate:
-                    action = jax.random.uniform(k_act, (len(members), fam.action_size), minval=-1, maxval=1)
-                    env = fam.step_members(program.train_model, env, action, auto_reset=False)
-                if update:
-                    # A zero that XLA cannot fold away orders the update after the env step.
-                    after_step = jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0) if dependent else 0.0
-                    b = batch.replace(obs=batch.obs + after_step) if dependent else batch
-                    agent = algo.update(agent, b, k_update, step)[0]
-                return (env, agent, step + 1), None
-            (env, agent, step), _ = jax.lax.scan(body, (env, agent, step), jax.random.split(sub, steps))
-            return env, agent, key, step
-        return bench.timer(run, (env, agent, jax.random.PRNGKey(2), jnp.int32(0)))
-
-    timers = {"simulation": body_runner(True, False), "update": body_runner(False, True),
-              "simulation + update": body_runner(True, True),
-              "simulation -> update": body_runner(True, True, dependent=True)}
+    timers = {"simulation": _body_timer(program, True, False), "update": _body_timer(program, False, True),
+              "simulation + update": _body_timer(program, True, True),
+              "simulation -> update": _body_timer(program, True, True, dependent=True)}
     sim = timers["simulation"]
     stop = threading.Event()
 
@@ -163,10 +205,25 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="loop steps per timed scan")
     parser.add_argument("--out", default=None, help="write the record (JSON) here")
     parser.add_argument("--cache", default=None, help="MiB,MiB,...: the simulation beside plain streams, here")
+    parser.add_argument("--widths", default=None, help="W,W,...: the program-order body at these widths, here")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         print(json.dumps(child(args.steps, args.rounds)))
+        return
+    if args.widths:
+        result = width_child(args.steps, args.rounds, [int(v) for v in args.widths.split(",")])
+        s = result["seconds"]
+        med = lambda k: sorted(s[k])[len(s[k]) // 2] / args.steps * 1e3
+        for name, values in result["surcharge_ms_per_step"].items():
+            print(f"width {name[1:]:>5}: update {med('update ' + name):.2f} ms/step, after the simulation "
+                  f"{med('simulation -> update ' + name):.2f} (simulation {med('simulation'):.2f}); its bytes "
+                  f"{result['update_bytes'][name]}; surcharge per round " + ", ".join(f"{v:.2f}" for v in values),
+                  flush=True)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump({"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds,
+                           **result}, f, indent=1)
         return
     if args.cache:
         result = cache_child(args.steps, args.rounds, [float(v) for v in args.cache.split(",")])

@@ -1,12 +1,18 @@
 """Breadth: every registered family resets, steps and auto-resets through the public API, and
-every algorithm's training chunk and evaluation trace on every family. Tracing with
-`jax.eval_shape` checks shapes, dtypes and tree structures without compiling (seconds, not
-the tens of seconds of a compile); the numbers are checked by the other tests.
+every algorithm trains and evaluates on every family. Tracing with `jax.eval_shape` checks
+shapes, dtypes and tree structures without compiling (seconds, not the tens of seconds of a
+compile); the numbers are checked by the other tests.
 
-The grid traces one run, whose chunk has no runs axis (`Program._vmaps_seeds`). The runs axis
-is traced for every algorithm on the first family: vmapping over runs is the same code for every
-family, and it costs ~15% more trace time (experiments/results/trace_time_seeds.txt: walker_walk_v0's
-algorithms in 23.9–24.8 s with two runs, 20.4–21.0 s with one)."""
+On every family, every algorithm's own functions (init, act, sample, update, observe) are traced
+on that family's shapes, and the whole program (training chunk and evaluation) of one algorithm
+per path the program takes through an agent (`PROGRAM_PATHS`). On the first family, the whole
+program of every algorithm, with one run and with a runs axis. The other algorithms differ from
+their path's by their losses and updates, which their own functions hold; the program code
+around them is the same (experiments/results/README.md, Speed, section 14).
+
+One run's chunk has no runs axis (`Program._vmaps_seeds`). Vmapping over runs is the same code
+for every family, and it costs ~15% more trace time (experiments/results/trace_time_seeds.txt:
+walker_walk_v0's algorithms in 23.9–24.8 s with two runs, 20.4–21.0 s with one)."""
 
 import jax
 import jax.numpy as jnp
@@ -14,13 +20,20 @@ import pytest
 
 import envs
 import hipjax
+from hipjax import algorithms
+from hipjax import replay as replay_lib
 from hipjax.config import ALGOS
 from hipjax.program import Program
+from hipjax.types import Transition
 
 # Half the families here, the other half in test_every_family_other_half.py: the suite runs a
 # file per worker (`--dist loadfile`), and this is its longest file.
 FAMILIES = envs.names()[0::2]
 CHUNK = 4
+# What the program does differently by agent (`_program_path`): the plain path (sac, deepmdp,
+# distral, the gradient combiners), held-out members' adaptation of θ (hipbmdp and its nobisim
+# ablation), and an acting state with its own replay sampling and adaptation of z (both pearls).
+PROGRAM_PATHS = ("sac", "hipbmdp", "pearl_hipbmdp")
 
 
 @pytest.fixture(scope="module", params=FAMILIES)
@@ -52,8 +65,8 @@ def _config(name, algo, seeds):
                           replay_capacity=16, eval_episodes=1, **{"env.name": name})
 
 
-def _trace_every_algorithm(fam, seeds):
-    for algo in ALGOS:
+def _trace_programs(fam, seeds, algos):
+    for algo in algos:
         program = Program(_config(fam.name, algo, seeds), fam)
         assert program._vmaps_seeds() == (seeds > 1)
         state = jax.eval_shape(program._init, jax.random.PRNGKey(0))
@@ -73,10 +86,50 @@ def _trace_every_algorithm(fam, seeds):
             assert out["z_fewshot"].shape == (seeds, 8, p.latent_size)
 
 
+def _trace_algorithm_parts(fam, name):
+    """The agent's own functions, as the program calls them, on the family's shapes."""
+    program = Program(_config(fam.name, name, 1), fam)
+    algo, cfg, t = program.algo, program.config, len(program.train_members)
+    key, member = jax.random.PRNGKey(0), jnp.asarray(program.train_members, jnp.int32)
+    agent = jax.eval_shape(algo.init, key)
+    acting = jax.eval_shape(lambda a: algo.init_acting(a, member, key), agent)
+    obs = jax.ShapeDtypeStruct((t, *fam.obs_spec.shape), fam.obs_spec.dtype)
+    action = jax.eval_shape(lambda a, o, s: algo.act(a, o, member, key, False, s), agent, obs, acting)
+    assert (action.shape, action.dtype) == ((t, fam.action_size), jnp.float32), name
+    replay = jax.eval_shape(lambda: replay_lib.init(t, cfg.replay_capacity, fam.obs_spec, fam.action_size,
+                                                    episode_length=fam.episode_length))
+    batch = jax.eval_shape(lambda r, s: algo.sample(r, key, cfg.batch_size, s), replay, acting)
+    after, metrics = jax.eval_shape(lambda a, b: algo.update(a, b, key, jnp.int32(0)), agent, batch)
+    assert _structure(after) == _structure(agent), name
+    assert metrics and all(m.shape == () for m in jax.tree.leaves(metrics)), name
+    per_env = jax.ShapeDtypeStruct((t,), jnp.float32)
+    transition = Transition(obs=obs, action=action, reward=per_env, next_obs=obs, terminated=per_env,
+                            truncated=per_env, member=jax.ShapeDtypeStruct((t,), jnp.int32))
+    assert _structure(jax.eval_shape(algo.observe, agent, acting, transition)) == _structure(acting), name
+
+
 def test_every_algorithm_traces_on_the_family(family):
-    _trace_every_algorithm(family, seeds=1)
+    for name in ALGOS:
+        _trace_algorithm_parts(family, name)
+    _trace_programs(family, 1, PROGRAM_PATHS)
+
+
+def _program_path(algo) -> tuple[bool, ...]:
+    """Which of the protocol's hooks into the program an agent brings of its own."""
+    return (algo.sample is not algorithms.sample_replay, algo.init_acting is not algorithms.no_acting_state,
+            algo.observe is not algorithms.keep_acting_state, algo.adapt is not None)
 
 
 @pytest.mark.parametrize("family", FAMILIES[:1], indirect=True)
-def test_every_algorithm_traces_with_a_runs_axis(family):
-    _trace_every_algorithm(family, seeds=2)
+def test_program_paths_cover_every_algorithms_hooks(family):
+    path = {name: _program_path(Program(_config(family.name, name, 1), family).algo) for name in ALGOS}
+    missing = {name for name in ALGOS if path[name] not in {path[p] for p in PROGRAM_PATHS}}
+    assert not missing, f"{sorted(missing)} take a path through the program that no PROGRAM_PATHS entry traces"
+    assert len({path[p] for p in PROGRAM_PATHS}) == len(PROGRAM_PATHS)      # one algorithm per path
+
+
+@pytest.mark.parametrize("family", FAMILIES[:1], indirect=True)
+@pytest.mark.parametrize("seeds", [1, 2])
+def test_every_algorithms_whole_program_traces_on_the_first_family(family, seeds):
+    # With one run, PROGRAM_PATHS' programs are traced by the test above.
+    _trace_programs(family, seeds, [a for a in ALGOS if seeds > 1 or a not in PROGRAM_PATHS])
