@@ -24,10 +24,12 @@ elementwise pass, no hipjax code), read after the env step, in place of the upda
 that fits this core's L2 (2 MiB here) leaves the simulation's code and data in it; a larger one
 evicts them on every loop step. `--widths W,...` puts that to the update itself: the program-order
 body at each network width, beside the bytes its update holds (`compiled.memory_analysis()`).
+`--sizes` writes what the two compiled pieces hold, the family step's executable included.
 
     python experiments/scan_body_surcharge.py [--processes 2] [--rounds 3] [--steps 200] [--out FILE]
     python experiments/scan_body_surcharge.py --cache 0.25,1,4,16 [--rounds 4] [--out FILE]
     python experiments/scan_body_surcharge.py --widths 64,256,1024 [--rounds 4] [--out FILE]
+    python experiments/scan_body_surcharge.py --sizes [--out FILE]
 """
 
 from __future__ import annotations
@@ -51,83 +53,64 @@ def _program(steps: int, width: int = 256):
     return trainer.build(bench.bench_config(cfg, steps))
 
 
-def cache_child(steps: int, rounds: int, sizes_mb: list[float]) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    from hipjax import bench
-
-    program = _program(steps)
-    fam, members = program.family, program.train_members
-
-    def runner(simulate: bool, elements: int):
-        env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
-
-        @jax.jit
-        def run(carry):
-            env, x, key = carry
-            key, sub = jax.random.split(key)
-
-            def body(c, k):
-                env, x = c
-                if simulate:
-                    action = jax.random.uniform(k, (len(members), fam.action_size), minval=-1, maxval=1)
-                    env = fam.step_members(program.train_model, env, action, auto_reset=False)
-                if elements:
-                    after_step = jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0)
-                    x = x * 0.999 + after_step
-                return (env, x), None
-            (env, x), _ = jax.lax.scan(body, (env, x), jax.random.split(sub, steps))
-            return env, x, key
-        x = jnp.ones((max(elements, 1),), jnp.float32)
-        return bench.timer(run, (env, x, jax.random.PRNGKey(2)))
-
-    timers = {"simulation": runner(True, 0)}
-    for mb in sizes_mb:
-        n = int(mb * 2**20) // 4
-        timers[f"stream {mb:g} MiB"] = runner(False, n)
-        timers[f"simulation -> stream {mb:g} MiB"] = runner(True, n)
-    samples = bench.interleaved(timers, rounds)
-    surcharge = {f"{mb:g} MiB": [(b - s - a) / steps * 1e3 for s, a, b in
-                                 zip(samples["simulation"], samples[f"stream {mb:g} MiB"],
-                                     samples[f"simulation -> stream {mb:g} MiB"])] for mb in sizes_mb}
-    return {"seconds": samples, "surcharge_ms_per_step": surcharge}
-
-
-def _body_timer(program, simulate: bool, update: bool, dependent: bool = False):
-    """A timed K-step scan of the family step and/or `algo.update` on a fixed random batch."""
+def _body_timer(program, simulate: bool, update: bool = False, dependent: bool = False, stream: int = 0):
+    """A timed K-step scan of the family step, and `algo.update` on a fixed random batch or a pass
+    over a carried float32 array of `stream` elements. `dependent` (always for a stream) reads
+    the update's batch after the env step."""
     import jax
     import jax.numpy as jnp
 
     from hipjax import bench
 
     cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
-    steps = cfg.chunk_steps
     batch = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
                                fam.action_size, members)
     env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
-    agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
+    agent = jax.jit(algo.init)(jax.random.PRNGKey(0)) if update else ()
+    x = jnp.ones((max(stream, 1),), jnp.float32)
 
     @jax.jit
     def run(carry):
-        env, agent, key, step = carry
+        env, agent, x, key, step = carry
         key, sub = jax.random.split(key)
 
         def body(c, k):
-            env, agent, step = c
+            env, agent, x, step = c
             k_act, k_update = jax.random.split(k)
             if simulate:
                 action = jax.random.uniform(k_act, (len(members), fam.action_size), minval=-1, maxval=1)
                 env = fam.step_members(program.train_model, env, action, auto_reset=False)
+            # A zero that XLA cannot fold away orders what reads it after the env step.
+            after_step = jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0)
             if update:
-                # A zero that XLA cannot fold away orders the update after the env step.
-                after_step = jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0) if dependent else 0.0
                 b = batch.replace(obs=batch.obs + after_step) if dependent else batch
                 agent = algo.update(agent, b, k_update, step)[0]
-            return (env, agent, step + 1), None
-        (env, agent, step), _ = jax.lax.scan(body, (env, agent, step), jax.random.split(sub, steps))
-        return env, agent, key, step
-    return bench.timer(run, (env, agent, jax.random.PRNGKey(2), jnp.int32(0)))
+            if stream:
+                x = x * 0.999 + after_step
+            return (env, agent, x, step + 1), None
+        (env, agent, x, step), _ = jax.lax.scan(body, (env, agent, x, step), jax.random.split(sub, cfg.chunk_steps))
+        return env, agent, x, key, step
+    return bench.timer(run, (env, agent, x, jax.random.PRNGKey(2), jnp.int32(0)))
+
+
+def _surcharge(samples: dict, steps: int, first: str, second: str, both: str) -> list[float]:
+    """ms per loop step that `both` costs beyond `first` and `second`, per round."""
+    return [(c - a - b) / steps * 1e3 for a, b, c in zip(samples[first], samples[second], samples[both])]
+
+
+def cache_child(steps: int, rounds: int, sizes_mb: list[float]) -> dict:
+    from hipjax import bench
+
+    program = _program(steps)
+    timers = {"simulation": _body_timer(program, True)}
+    for mb in sizes_mb:
+        n = int(mb * 2**20) // 4
+        timers[f"stream {mb:g} MiB"] = _body_timer(program, False, stream=n)
+        timers[f"simulation -> stream {mb:g} MiB"] = _body_timer(program, True, stream=n)
+    samples = bench.interleaved(timers, rounds)
+    names = {f"{mb:g} MiB": (f"stream {mb:g} MiB", f"simulation -> stream {mb:g} MiB") for mb in sizes_mb}
+    return {"seconds": samples, "surcharge_ms_per_step": {
+        size: _surcharge(samples, steps, "simulation", alone, both) for size, (alone, both) in names.items()}}
 
 
 def _update_bytes(program) -> dict:
@@ -146,18 +129,36 @@ def _update_bytes(program) -> dict:
     return {"arguments_mb": m.argument_size_in_bytes / 1e6, "temporaries_mb": m.temp_size_in_bytes / 1e6}
 
 
+def sizes(steps: int) -> dict:
+    """What the simulation's and the update's compiled programs hold at width 256: the family
+    step's executable (serialised: its HLO and its machine code), its data, and the update's."""
+    import jax
+    import jax.numpy as jnp
+    from jax.experimental import serialize_executable
+
+    program = _program(steps)
+    fam, members = program.family, program.train_members
+    env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
+    step = jax.jit(lambda e: fam.step_members(program.train_model, e, jnp.zeros((len(members), fam.action_size)),
+                                              auto_reset=False)).lower(env).compile()
+    m = step.memory_analysis()
+    return {"family_step": {"serialised_executable_mb": len(serialize_executable.serialize(step)[0]) / 1e6,
+                            "hlo_text_chars": len(step.as_text()), "arguments_mb": m.argument_size_in_bytes / 1e6,
+                            "temporaries_mb": m.temp_size_in_bytes / 1e6},
+            "update": _update_bytes(program)}
+
+
 def width_child(steps: int, rounds: int, widths: list[int]) -> dict:
     """The program-order body at several network widths: its surcharge against the update's bytes."""
     from hipjax import bench
 
     programs = {w: _program(steps, w) for w in widths}
-    timers = {"simulation": _body_timer(programs[widths[0]], True, False)}
+    timers = {"simulation": _body_timer(programs[widths[0]], True)}
     for w, program in programs.items():
         timers[f"update w{w}"] = _body_timer(program, False, True)
         timers[f"simulation -> update w{w}"] = _body_timer(program, True, True, dependent=True)
     samples = bench.interleaved(timers, rounds)
-    surcharge = {f"w{w}": [(b - s - u) / steps * 1e3 for s, u, b in
-                           zip(samples["simulation"], samples[f"update w{w}"], samples[f"simulation -> update w{w}"])]
+    surcharge = {f"w{w}": _surcharge(samples, steps, "simulation", f"update w{w}", f"simulation -> update w{w}")
                  for w in widths}
     return {"seconds": samples, "surcharge_ms_per_step": surcharge,
             "update_bytes": {f"w{w}": _update_bytes(p) for w, p in programs.items()}}
@@ -170,7 +171,7 @@ def child(steps: int, rounds: int) -> dict:
     from hipjax import bench
 
     program = _program(steps)
-    timers = {"simulation": _body_timer(program, True, False), "update": _body_timer(program, False, True),
+    timers = {"simulation": _body_timer(program, True), "update": _body_timer(program, False, True),
               "simulation + update": _body_timer(program, True, True),
               "simulation -> update": _body_timer(program, True, True, dependent=True)}
     sim = timers["simulation"]
@@ -190,8 +191,7 @@ def child(steps: int, rounds: int) -> dict:
             thread.join()
     timers["simulation, busy core"] = busy_simulation
     samples = bench.interleaved(timers, rounds)
-    surcharge = {body: [(b - s - u) / steps * 1e3 for s, u, b in
-                        zip(samples["simulation"], samples["update"], samples[body])]
+    surcharge = {body: _surcharge(samples, steps, "simulation", "update", body)
                  for body in ("simulation + update", "simulation -> update")}
     return {"seconds": samples, "surcharge_ms_per_step": surcharge,
             "affinity": sorted(os.sched_getaffinity(0)), "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -206,59 +206,44 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="write the record (JSON) here")
     parser.add_argument("--cache", default=None, help="MiB,MiB,...: the simulation beside plain streams, here")
     parser.add_argument("--widths", default=None, help="W,W,...: the program-order body at these widths, here")
+    parser.add_argument("--sizes", action="store_true", help="the compiled family step's and update's sizes, here")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         print(json.dumps(child(args.steps, args.rounds)))
         return
-    if args.widths:
-        result = width_child(args.steps, args.rounds, [int(v) for v in args.widths.split(",")])
-        s = result["seconds"]
-        med = lambda k: sorted(s[k])[len(s[k]) // 2] / args.steps * 1e3
-        for name, values in result["surcharge_ms_per_step"].items():
-            print(f"width {name[1:]:>5}: update {med('update ' + name):.2f} ms/step, after the simulation "
-                  f"{med('simulation -> update ' + name):.2f} (simulation {med('simulation'):.2f}); its bytes "
-                  f"{result['update_bytes'][name]}; surcharge per round " + ", ".join(f"{v:.2f}" for v in values),
-                  flush=True)
-        if args.out:
-            with open(args.out, "w") as f:
-                json.dump({"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds,
-                           **result}, f, indent=1)
-        return
-    if args.cache:
-        result = cache_child(args.steps, args.rounds, [float(v) for v in args.cache.split(",")])
-        for name, values in result["surcharge_ms_per_step"].items():
-            s = result["seconds"]
-            med = lambda k: sorted(s[k])[len(s[k]) // 2] / args.steps * 1e3
-            print(f"stream {name:<9} alone {med('stream ' + name):.3f} ms/step, after the simulation "
-                  f"{med('simulation -> stream ' + name):.3f} (simulation {med('simulation'):.3f}); surcharge per "
-                  "round " + ", ".join(f"{v:.3f}" for v in values), flush=True)
-        if args.out:
-            with open(args.out, "w") as f:
-                json.dump({"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds,
-                           **result}, f, indent=1)
-        return
-    record = {"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds,
-              "children": []}
-    for p in range(args.processes):
-        for name, (env, prefix) in SETTINGS.items():
-            out = subprocess.run([*prefix, sys.executable, __file__, "--child", "--steps", str(args.steps),
-                                  "--rounds", str(args.rounds)], env={**os.environ, **env},
-                                 capture_output=True, text=True, check=False)
-            if out.returncode != 0:
-                sys.exit(f"{name} child failed:\n{out.stderr[-3000:]}")
-            result = json.loads(out.stdout.strip().splitlines()[-1])
-            record["children"].append({"setting": name, "process": p, **result})
-            s = result["seconds"]
-            med = lambda k: sorted(s[k])[len(s[k]) // 2] / args.steps * 1e3
-            print(f"{name:<10} process {p}: ms/step, medians: " + ", ".join(f"{k} {med(k):.2f}" for k in s)
-                  + "; surcharge per round: " + "; ".join(f"{k} " + ", ".join(f"{v:.2f}" for v in vs)
-                                                          for k, vs in result["surcharge_ms_per_step"].items()),
-                  flush=True)
+    record = {"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds}
+    if args.sizes:
+        record.update(sizes(args.steps))
+        print(json.dumps(record, indent=1))
+    elif args.widths or args.cache:
+        run = (width_child, [int(v) for v in args.widths.split(",")]) if args.widths else \
+            (cache_child, [float(v) for v in args.cache.split(",")])
+        record.update(run[0](args.steps, args.rounds, run[1]))
+        _report("this process", record, args.steps)
+    else:
+        record["children"] = []
+        for p in range(args.processes):
+            for name, (env, prefix) in SETTINGS.items():
+                out = subprocess.run([*prefix, sys.executable, __file__, "--child", "--steps", str(args.steps),
+                                      "--rounds", str(args.rounds)], env={**os.environ, **env},
+                                     capture_output=True, text=True, check=False)
+                if out.returncode != 0:
+                    sys.exit(f"{name} child failed:\n{out.stderr[-3000:]}")
+                result = json.loads(out.stdout.strip().splitlines()[-1])
+                record["children"].append({"setting": name, "process": p, **result})
+                _report(f"{name}, process {p}", result, args.steps)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(record, f, indent=1)
 
+
+def _report(where: str, result: dict, steps: int) -> None:
+    medians = {k: sorted(v)[len(v) // 2] / steps * 1e3 for k, v in result["seconds"].items()}
+    print(f"{where}: ms per loop step, medians: " + ", ".join(f"{k} {v:.3f}" for k, v in medians.items())
+          + "\n  surcharge per round: " + "; ".join(f"{k} " + ", ".join(f"{v:.2f}" for v in vs)
+                                                   for k, vs in result["surcharge_ms_per_step"].items())
+          + (f"\n  the update's bytes: {result['update_bytes']}" if "update_bytes" in result else ""), flush=True)
 
 if __name__ == "__main__":
     main()

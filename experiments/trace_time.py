@@ -4,9 +4,13 @@ and evaluation traced with `jax.eval_shape` (tests/test_every_family.py's config
     python experiments/trace_time.py [--env walker_run_v1] [--seeds 1]
 
 Prints the seconds per algorithm and the total. The first algorithm also pays for MJX's traces
-that later programs reuse. `--batching` instead traces the family's reset of its training members
-twice in each of three vmap contexts (the members alone, with 2 envs per member, and under an
-outer vmap of 3): the reset's own trace is cached, and its batching per context is what remains.
+that later programs reuse.
+
+`--grid` instead times the breadth test's per-family work by its parts: every algorithm's own
+functions, then the program paths' whole programs. `--batching` instead traces the family's
+reset of its training members twice in each of three vmap contexts (the members alone, with 2
+envs per member, and under an outer vmap of 3): the reset's own trace is cached, and its
+batching per context is what remains.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 import envs
 from hipjax.config import ALGOS
 from hipjax.program import Program
-from test_every_family import _config
+from test_every_family import PROGRAM_PATHS, _config, _trace_algorithm_parts, _trace_programs
 
 
 def main() -> None:
@@ -32,10 +36,13 @@ def main() -> None:
     ap.add_argument("--env", default="walker_run_v1")
     ap.add_argument("--seeds", type=int, default=1, help="runs per program (the grid's 1; 2 traces the runs axis)")
     ap.add_argument("--batching", action="store_true", help="time the reset's batching per vmap context instead")
+    ap.add_argument("--grid", action="store_true", help="time the breadth grid's per-family test by its parts instead")
     args = ap.parse_args()
     family = envs.make(args.env)
     if args.batching:
         return batching(family)
+    if args.grid:
+        return grid(family)
     start = time.perf_counter()
     for algo in ALGOS:
         t0 = time.perf_counter()
@@ -48,6 +55,19 @@ def main() -> None:
         t3 = time.perf_counter()
         print(f"{algo:<16} init {t1 - t0:.2f} s, chunk {t2 - t1:.2f} s, evaluation {t3 - t2:.2f} s", flush=True)
     print(f"total {time.perf_counter() - start:.1f} s ({args.env}, seeds {args.seeds})")
+
+
+def grid(family) -> None:
+    """test_every_algorithm_traces_on_the_family's work by part: every algorithm's own functions,
+    then each program path's whole program, then those programs once more (what stays of a trace
+    once MJX's traces and their batching are cached)."""
+    timed = [(f"functions {name}", lambda name=name: _trace_algorithm_parts(family, name)) for name in ALGOS]
+    for label in ("program", "program again"):
+        timed += [(f"{label} {name}", lambda name=name: _trace_programs(family, 1, [name])) for name in PROGRAM_PATHS]
+    for label, fn in timed:
+        t0 = time.perf_counter()
+        fn()
+        print(f"{label:<30} {time.perf_counter() - t0:.2f} s", flush=True)
 
 
 def batching(family) -> None:
