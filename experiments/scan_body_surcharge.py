@@ -37,10 +37,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import threading
 
+# name: (XLA_FLAGS appended to the caller's, a command prefix)
 SETTINGS = {"default": ({}, []), "eigen_off": ({"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}, []),
             "one_core": ({}, ["taskset", "-c", "0"])}
 
@@ -204,9 +206,10 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds in each child")
     parser.add_argument("--steps", type=int, default=200, help="loop steps per timed scan")
     parser.add_argument("--out", default=None, help="write the record (JSON) here")
-    parser.add_argument("--cache", default=None, help="MiB,MiB,...: the simulation beside plain streams, here")
-    parser.add_argument("--widths", default=None, help="W,W,...: the program-order body at these widths, here")
-    parser.add_argument("--sizes", action="store_true", help="the compiled family step's and update's sizes, here")
+    mode = parser.add_mutually_exclusive_group()      # none: the per-setting child processes
+    mode.add_argument("--cache", default=None, help="MiB,MiB,...: the simulation beside plain streams, here")
+    mode.add_argument("--widths", default=None, help="W,W,...: the program-order body at these widths, here")
+    mode.add_argument("--sizes", action="store_true", help="the compiled family step's and update's sizes, here")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -226,7 +229,7 @@ def main() -> None:
         for p in range(args.processes):
             for name, (env, prefix) in SETTINGS.items():
                 out = subprocess.run([*prefix, sys.executable, __file__, "--child", "--steps", str(args.steps),
-                                      "--rounds", str(args.rounds)], env={**os.environ, **env},
+                                      "--rounds", str(args.rounds)], env=_child_env(env),
                                      capture_output=True, text=True, check=False)
                 if out.returncode != 0:
                     sys.exit(f"{name} child failed:\n{out.stderr[-3000:]}")
@@ -238,8 +241,16 @@ def main() -> None:
             json.dump(record, f, indent=1)
 
 
+def _child_env(extra: dict) -> dict:
+    """This process's environment with the setting's XLA_FLAGS appended to any already set."""
+    env = dict(os.environ)
+    if "XLA_FLAGS" in extra:
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {extra['XLA_FLAGS']}".strip()
+    return env
+
+
 def _report(where: str, result: dict, steps: int) -> None:
-    medians = {k: sorted(v)[len(v) // 2] / steps * 1e3 for k, v in result["seconds"].items()}
+    medians = {k: statistics.median(v) / steps * 1e3 for k, v in result["seconds"].items()}
     print(f"{where}: ms per loop step, medians: " + ", ".join(f"{k} {v:.3f}" for k, v in medians.items())
           + "\n  surcharge per round: " + "; ".join(f"{k} " + ", ".join(f"{v:.2f}" for v in vs)
                                                    for k, vs in result["surcharge_ms_per_step"].items())

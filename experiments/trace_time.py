@@ -1,7 +1,7 @@
 """How long the breadth test's work takes for one family: every algorithm's init, training chunk
 and evaluation traced with `jax.eval_shape` (tests/test_every_family.py's config), in one process.
 
-    python experiments/trace_time.py [--env walker_run_v1] [--seeds 1]
+    python experiments/trace_time.py [--env walker_run_v1] [--seeds 1 | --grid | --batching]
 
 Prints the seconds per algorithm and the total. The first algorithm also pays for MJX's traces
 that later programs reuse.

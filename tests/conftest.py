@@ -41,10 +41,10 @@ def random_batch(key, members, batch: int, obs_size: int, action_size: int) -> T
                       member=jnp.broadcast_to(jnp.asarray(members, jnp.int32)[:, None], (t, batch)))
 
 
-# The longest files first, by their measured seconds (experiments/results/test_suite_time.txt),
-# so that the two workers finish together. xdist's default orders files by their number of
-# tests, which left the breadth grid and the bench's fixture (minutes each) for the end. Files
-# not named here follow in their usual order.
+# The longest files first, roughly by their measured seconds on the AMD EPYC
+# (experiments/results/test_suite_time.txt), so that the two workers finish together. xdist's
+# default orders files by their number of tests, which left the breadth grid and the bench's
+# fixture (minutes each) for the end. Files not named here follow in their usual order.
 SLOWEST_FIRST = ("test_every_family.py", "test_every_family_other_half.py", "test_program.py", "test_scale.py",
                  "test_bench.py", "test_render.py", "test_pixels.py", "test_evaluate.py", "test_envs.py",
                  "test_pearl.py", "test_replay.py")

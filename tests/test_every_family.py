@@ -4,11 +4,12 @@ shapes, dtypes and tree structures without compiling (seconds, not the tens of s
 compile); the numbers are checked by the other tests.
 
 On every family, every algorithm's own functions (init, act, sample, update, observe) are traced
-on that family's shapes, and the whole program (training chunk and evaluation) of one algorithm
-per path the program takes through an agent (`PROGRAM_PATHS`). On the first family, the whole
-program of every algorithm, with one run and with a runs axis. The other algorithms differ from
-their path's by their losses and updates, which their own functions hold; the program code
-around them is the same (experiments/results/README.md, Speed, section 14).
+on that family's shapes, as the training loop and the evaluation call them, and the whole
+program (training chunk and evaluation) of one algorithm per path the program takes through an
+agent (`PROGRAM_PATHS`). On the first family, the whole program of every algorithm, with one run
+and with a runs axis. The other algorithms differ from their path's by their losses and updates,
+which their own functions hold; the program code around them is the same
+(experiments/results/README.md, Speed, section 14).
 
 One run's chunk has no runs axis (`Program._vmaps_seeds`). Vmapping over runs is the same code
 for every family, and it costs ~15% more trace time (experiments/results/trace_time_seeds.txt:
@@ -20,7 +21,6 @@ import pytest
 
 import envs
 import hipjax
-from hipjax import algorithms
 from hipjax import replay as replay_lib
 from hipjax.config import ALGOS
 from hipjax.program import Program
@@ -87,10 +87,12 @@ def _trace_programs(fam, seeds, algos):
 
 
 def _trace_algorithm_parts(fam, name):
-    """The agent's own functions, as the program calls them, on the family's shapes."""
+    """The agent's own functions, called as the program's training loop and its evaluation call
+    them, on the family's shapes."""
     program = Program(_config(fam.name, name, 1), fam)
     algo, cfg, t = program.algo, program.config, len(program.train_members)
     key, member = jax.random.PRNGKey(0), jnp.asarray(program.train_members, jnp.int32)
+    step = jax.ShapeDtypeStruct((), jnp.int32)                      # the loop step, traced
     agent = jax.eval_shape(algo.init, key)
     acting = jax.eval_shape(lambda a: algo.init_acting(a, member, key), agent)
     obs = jax.ShapeDtypeStruct((t, *fam.obs_spec.shape), fam.obs_spec.dtype)
@@ -99,13 +101,19 @@ def _trace_algorithm_parts(fam, name):
     replay = jax.eval_shape(lambda: replay_lib.init(t, cfg.replay_capacity, fam.obs_spec, fam.action_size,
                                                     episode_length=fam.episode_length))
     batch = jax.eval_shape(lambda r, s: algo.sample(r, key, cfg.batch_size, s), replay, acting)
-    after, metrics = jax.eval_shape(lambda a, b: algo.update(a, b, key, jnp.int32(0)), agent, batch)
+    after, metrics = jax.eval_shape(lambda a, b, n: algo.update(a, b, key, n), agent, batch, step)
     assert _structure(after) == _structure(agent), name
     assert metrics and all(m.shape == () for m in jax.tree.leaves(metrics)), name
     per_env = jax.ShapeDtypeStruct((t,), jnp.float32)
     transition = Transition(obs=obs, action=action, reward=per_env, next_obs=obs, terminated=per_env,
                             truncated=per_env, member=jax.ShapeDtypeStruct((t,), jnp.int32))
     assert _structure(jax.eval_shape(algo.observe, agent, acting, transition)) == _structure(acting), name
+    # Evaluation (evaluate.evaluate_seed): every member's envs, held-out ones too, deterministic.
+    members = jnp.asarray(program.rollouts.members)
+    eval_obs = jax.ShapeDtypeStruct((len(members), *fam.obs_spec.shape), fam.obs_spec.dtype)
+    eval_acting = jax.eval_shape(lambda a: algo.init_acting(a, members, key), agent)
+    action = jax.eval_shape(lambda a, o, s: algo.act(a, o, members, key, True, s), agent, eval_obs, eval_acting)
+    assert action.shape == (len(members), fam.action_size), name
 
 
 def test_every_algorithm_traces_on_the_family(family):
@@ -114,10 +122,19 @@ def test_every_algorithm_traces_on_the_family(family):
     _trace_programs(family, 1, PROGRAM_PATHS)
 
 
-def _program_path(algo) -> tuple[bool, ...]:
-    """Which of the protocol's hooks into the program an agent brings of its own."""
-    return (algo.sample is not algorithms.sample_replay, algo.init_acting is not algorithms.no_acting_state,
-            algo.observe is not algorithms.keep_acting_state, algo.adapt is not None)
+def _hook(fn) -> str | None:
+    """The function behind a protocol hook (through partials and bound methods), by name."""
+    if fn is None:
+        return None
+    fn = getattr(fn, "func", fn)
+    fn = getattr(fn, "__func__", fn)
+    return f"{fn.__module__}.{fn.__qualname__}"
+
+
+def _program_path(algo) -> tuple[str | None, ...]:
+    """The protocol's hooks into the program by the function behind each: the program code an agent
+    runs beyond its own init, act and update."""
+    return tuple(_hook(h) for h in (algo.sample, algo.init_acting, algo.observe, algo.adapt))
 
 
 @pytest.mark.parametrize("family", FAMILIES[:1], indirect=True)
