@@ -55,6 +55,28 @@ def _program(steps: int, width: int = 256):
     return trainer.build(bench.bench_config(cfg, steps))
 
 
+def _fixed_batch(program):
+    """The update's [T, B] batch of random transitions, the same for every update."""
+    import jax
+
+    from hipjax import bench
+
+    fam, members = program.family, program.train_members
+    return bench.random_batch(jax.random.PRNGKey(1), (len(members), program.config.batch_size), fam.obs_spec,
+                              fam.action_size, members)
+
+
+def _first_env(program):
+    import jax
+
+    fam = program.family
+    return jax.jit(lambda k: fam.reset_members(program.train_model, k, program.train_members))(jax.random.PRNGKey(0))
+
+
+def _sizes_mb(memory) -> dict:
+    return {"arguments_mb": memory.argument_size_in_bytes / 1e6, "temporaries_mb": memory.temp_size_in_bytes / 1e6}
+
+
 def _body_timer(program, simulate: bool, update: bool = False, dependent: bool = False, stream: int = 0):
     """A timed K-step scan of the family step, and `algo.update` on a fixed random batch or a pass
     over a carried float32 array of `stream` elements. `dependent` (always for a stream) reads
@@ -65,9 +87,8 @@ def _body_timer(program, simulate: bool, update: bool = False, dependent: bool =
     from hipjax import bench
 
     cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
-    batch = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
-                               fam.action_size, members)
-    env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
+    batch = _fixed_batch(program)
+    env = _first_env(program)
     agent = jax.jit(algo.init)(jax.random.PRNGKey(0)) if update else ()
     x = jnp.ones((max(stream, 1),), jnp.float32)
 
@@ -120,15 +141,10 @@ def _update_bytes(program) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from hipjax import bench
-
-    cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
-    batch = bench.random_batch(jax.random.PRNGKey(1), (len(members), cfg.batch_size), fam.obs_spec,
-                               fam.action_size, members)
+    algo, batch = program.algo, _fixed_batch(program)
     agent = jax.eval_shape(algo.init, jax.random.PRNGKey(0))
-    m = jax.jit(lambda a, b: algo.update(a, b, jax.random.PRNGKey(0), jnp.int32(0))[0]).lower(
-        agent, batch).compile().memory_analysis()
-    return {"arguments_mb": m.argument_size_in_bytes / 1e6, "temporaries_mb": m.temp_size_in_bytes / 1e6}
+    return _sizes_mb(jax.jit(lambda a, b: algo.update(a, b, jax.random.PRNGKey(0), jnp.int32(0))[0]).lower(
+        agent, batch).compile().memory_analysis())
 
 
 def sizes(steps: int) -> dict:
@@ -140,13 +156,11 @@ def sizes(steps: int) -> dict:
 
     program = _program(steps)
     fam, members = program.family, program.train_members
-    env = jax.jit(lambda k: fam.reset_members(program.train_model, k, members))(jax.random.PRNGKey(0))
+    env = _first_env(program)
     step = jax.jit(lambda e: fam.step_members(program.train_model, e, jnp.zeros((len(members), fam.action_size)),
                                               auto_reset=False)).lower(env).compile()
-    m = step.memory_analysis()
     return {"family_step": {"serialised_executable_mb": len(serialize_executable.serialize(step)[0]) / 1e6,
-                            "hlo_text_chars": len(step.as_text()), "arguments_mb": m.argument_size_in_bytes / 1e6,
-                            "temporaries_mb": m.temp_size_in_bytes / 1e6},
+                            "hlo_text_chars": len(step.as_text()), **_sizes_mb(step.memory_analysis())},
             "update": _update_bytes(program)}
 
 
