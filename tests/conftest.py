@@ -25,6 +25,7 @@ os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
 
 import jax
 import jax.numpy as jnp
+import pytest
 
 from hipjax.types import Transition
 
@@ -58,3 +59,46 @@ def pytest_collection_modifyitems(config, items):
 def pytest_sessionfinish(session):
     if not hasattr(session.config, "workerinput"):     # the controller, after its workers
         shutil.rmtree(os.environ["HIPJAX_TESTS_XLA_CACHE"], ignore_errors=True)
+
+
+# HIPJAX_TESTS_COMPILE_CENSUS=DIR: every worker writes, per test, each jaxpr trace, lowering and
+# backend compile (a persistent-cache hit or a miss) with its function name and seconds, as JSON
+# lines; experiments/compile_census.py sums them. The suite's time is mostly these, and a miss
+# that another test also pays is a program two tests could share.
+_CENSUS_DIR = os.environ.get("HIPJAX_TESTS_COMPILE_CENSUS")
+if _CENSUS_DIR:
+    import json
+
+    from jax._src import dispatch, monitoring
+
+    _census = {"test": "collection", "hit": False, "file": None}
+    _CENSUS_EVENTS = {dispatch.JAXPR_TRACE_EVENT: "trace", dispatch.JAXPR_TO_MLIR_MODULE_EVENT: "lower",
+                      dispatch.BACKEND_COMPILE_EVENT: "compile"}
+
+    def _census_event(event, **_):
+        if event == "/jax/compilation_cache/cache_hits":
+            _census["hit"] = True        # recorded just before the same compile's duration
+
+    def _census_duration(event, seconds, **kwargs):
+        kind = _CENSUS_EVENTS.get(event)
+        if kind is None:
+            return
+        row = {"test": _census["test"], "kind": kind, "fun": str(kwargs.get("fun_name", "")), "s": round(seconds, 4)}
+        if kind == "compile":
+            row["hit"], _census["hit"] = _census["hit"], False
+        if _census["file"] is None:
+            os.makedirs(_CENSUS_DIR, exist_ok=True)
+            _census["file"] = open(os.path.join(_CENSUS_DIR, f"{os.getpid()}.jsonl"), "a")
+        _census["file"].write(json.dumps(row) + "\n")
+        _census["file"].flush()
+
+    monitoring.register_event_listener(_census_event)
+    monitoring.register_event_duration_secs_listener(_census_duration)
+
+    @pytest.hookimpl(tryfirst=True)
+    def pytest_runtest_setup(item):
+        _census["test"] = item.nodeid
+
+    @pytest.hookimpl(tryfirst=True)
+    def pytest_runtest_teardown(item):
+        _census["test"] = item.nodeid + "::teardown"

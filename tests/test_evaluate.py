@@ -40,29 +40,33 @@ def setup():
         "sac.hidden": (16, 16), "sac.encoder_hidden": (16,), "hipbmdp.model_hidden": 16,
         "sac.latent_dim": 8, "hipbmdp.theta_dim": 4, "hipbmdp.psi_hidden": 8})
     parts = HiPBMDP(config, jax.ShapeDtypeStruct((O,), jnp.float32), A, TRAIN)
-    agent = parts.init(jax.random.PRNGKey(0))
+    agent = jax.jit(parts.init)(jax.random.PRNGKey(0))     # jitted, here and below: eagerly, hundreds of op compiles
     return parts, agent, _trajectory(jax.random.PRNGKey(1), K), _trajectory(jax.random.PRNGKey(2), L)
 
 
 def _plain_error(parts, agent, theta, held, k, done=()):
     """The k-step error by hand: windows that contain an episode end before their last step are skipped."""
-    z = np.asarray(parts.encode(agent.sac.encoder_params, held.obs))
-    z_next = np.asarray(parts.encode(agent.sac.encoder_params, held.next_obs))
+    encode, dynamics = jax.jit(parts.encode), jax.jit(parts.dynamics.apply)
+    z = np.asarray(encode(agent.sac.encoder_params, held.obs))
+    z_next = np.asarray(encode(agent.sac.encoder_params, held.next_obs))
     starts = [s for s in range(L - k + 1) if not any(s <= t < s + k - 1 for t in done)]
     want = np.zeros(M)
     for s in starts:
         z_hat, errs = z[s], []
         for t in range(k):
-            z_hat = parts.dynamics.apply(agent.dynamics_params, z_hat, held.action[s + t], theta)[0]
+            z_hat = dynamics(agent.dynamics_params, z_hat, held.action[s + t], theta)[0]
             errs.append(np.linalg.norm(np.asarray(z_hat) - z_next[s + t], axis=-1))
         want += np.mean(errs, axis=0) / len(starts)
     return want
 
 
 def _k_step(parts, agent, theta, held, k):
-    encode = lambda o: parts.encode(agent.sac.encoder_params, o)
-    return np.asarray(evaluate.k_step_error(parts, agent, theta, encode(held.obs), encode(held.next_obs),
-                                            held.action, k, jnp.maximum(held.terminated, held.truncated)))
+    @jax.jit
+    def error(agent, theta, held):
+        encode = lambda o: parts.encode(agent.sac.encoder_params, o)
+        return evaluate.k_step_error(parts, agent, theta, encode(held.obs), encode(held.next_obs),
+                                     held.action, k, jnp.maximum(held.terminated, held.truncated))
+    return np.asarray(error(agent, theta, held))
 
 
 def test_k_step_error_matches_a_plain_unroll(setup):
@@ -90,12 +94,15 @@ def test_k_step_error_leaves_out_windows_across_an_episode_end(setup):
 
 def _loss(parts, agent, theta, fit):
     """Each member's own model loss by hand: mean over latent dims of the squared error, plus the reward's."""
-    z = parts.encode(agent.sac.encoder_params, fit.obs)
-    z_next = parts.encode(agent.sac.encoder_params, fit.next_obs)
-    th = jnp.broadcast_to(theta, z.shape[:-1] + theta.shape[-1:])
-    mean, _ = parts.dynamics.apply(agent.dynamics_params, z, fit.action, th)
-    r = parts.reward.apply(agent.reward_params, jnp.concatenate([mean, th], -1))[..., 0]
-    return np.asarray((jnp.mean((mean - z_next) ** 2, -1) + (r - fit.reward) ** 2).mean(0))
+    @jax.jit
+    def loss(agent, theta, fit):
+        z = parts.encode(agent.sac.encoder_params, fit.obs)
+        z_next = parts.encode(agent.sac.encoder_params, fit.next_obs)
+        th = jnp.broadcast_to(theta, z.shape[:-1] + theta.shape[-1:])
+        mean, _ = parts.dynamics.apply(agent.dynamics_params, z, fit.action, th)
+        r = parts.reward.apply(agent.reward_params, jnp.concatenate([mean, th], -1))[..., 0]
+        return (jnp.mean((mean - z_next) ** 2, -1) + (r - fit.reward) ** 2).mean(0)
+    return np.asarray(loss(agent, theta, fit))
 
 
 def test_fewshot_adaptation_fits_theta_per_member_and_changes_nothing_else(setup):

@@ -124,7 +124,7 @@ def test_z_separates_members_whose_rewards_differ(toy):
 
 def test_no_gradient_reaches_the_actor_through_z(toy):
     agent, batches = toy
-    state = agent.init(jax.random.PRNGKey(0))
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))      # jitted here: eagerly, hundreds of op compiles
     b = jax.tree.map(lambda x: x[0], batches)
     noise = jax.random.normal(jax.random.PRNGKey(3), (2, agent.p.latent_size))
 
@@ -133,22 +133,22 @@ def test_no_gradient_reaches_the_actor_through_z(toy):
         return sac.actor_loss_fn(state.sac.actor_params, state.sac, agent.sac_cfg, agent.actor_features(b.rl, z),
                                  jax.random.PRNGKey(4))[0]
 
-    grads = jax.grad(actor_loss)(state.context_params)
+    grads = jax.jit(jax.grad(actor_loss))(state.context_params)
     assert all(bool(jnp.all(g == 0)) for g in jax.tree.leaves(grads))
     # ... while the critic's loss, the KL and the HiP-BMDP term do reach q_φ, and T learns.
-    _, g_context, g_dynamics = jax.grad(lambda *p: agent.objective(*p, state, b, jax.random.PRNGKey(5))[0],
-                                        argnums=(0, 1, 2))(state.sac.critic_params, state.context_params,
-                                                           state.dynamics_params)
+    _, g_context, g_dynamics = jax.jit(jax.grad(lambda *p: agent.objective(*p, state, b, jax.random.PRNGKey(5))[0],
+                                                argnums=(0, 1, 2)))(state.sac.critic_params, state.context_params,
+                                                                    state.dynamics_params)
     assert sum(float(jnp.abs(g).sum()) for g in jax.tree.leaves(g_context)) > 0
     assert sum(float(jnp.abs(g).sum()) for g in jax.tree.leaves(g_dynamics)) > 0
 
 
 def test_the_bisim_target_carries_no_gradient_into_t(toy):
     agent, batches = toy
-    state = agent.init(jax.random.PRNGKey(0))
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     b = jax.tree.map(lambda x: x[0], batches)
-    mean, _ = agent.posterior(state.context_params, b.context)
-    grads = jax.grad(agent.bisim_loss)(state.dynamics_params, mean, b.rl, jax.random.PRNGKey(6))
+    mean, _ = jax.jit(agent.posterior)(state.context_params, b.context)
+    grads = jax.jit(jax.grad(agent.bisim_loss))(state.dynamics_params, mean, b.rl, jax.random.PRNGKey(6))
     assert all(bool(jnp.all(g == 0)) for g in jax.tree.leaves(grads))
 
 

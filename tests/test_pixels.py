@@ -143,18 +143,22 @@ def test_reconstruction_loss_is_the_decoded_prediction_against_the_dequantised_n
     cfg = algorithms.resolved(_pixel_config("deepmdp"))
     spec = jax.ShapeDtypeStruct((16, 16, 9), jnp.uint8)
     model = HiPBMDP(cfg, spec, 1, (1, 2, 5, 6))
-    agent = model.init(jax.random.PRNGKey(0))
+    agent = jax.jit(model.init)(jax.random.PRNGKey(0))    # jitted, here and below: eagerly, 100s of op compiles
     k = jax.random.split(jax.random.PRNGKey(1), 3)
     frames = lambda key: jax.random.randint(key, (2, 3, 16, 16, 9), 0, 256).astype(jnp.uint8)
     batch = Transition(obs=frames(k[0]), action=jnp.zeros((2, 3, 1)), reward=jnp.ones((2, 3)), next_obs=frames(k[1]),
                        terminated=jnp.zeros((2, 3)), truncated=jnp.zeros((2, 3)),
                        member=jnp.broadcast_to(jnp.array([[1], [2]], jnp.int32), (2, 3)))
     params = model.model_params(agent)
-    total, metrics = model.fit_losses(params, batch, k[2])
-    z = sac.encode(cfg.sac, params["encoder"], batch.obs)
-    predicted, _ = model.dynamics.apply(params["dynamics"], z, batch.action, jnp.zeros((2, 3, 0)))
-    want = jnp.mean((model.decoder.apply(params["decoder"], predicted)
-                     - losses.dequantised_frames(k[2], batch.next_obs)) ** 2)
+    total, metrics = jax.jit(model.fit_losses)(params, batch, k[2])
+
+    @jax.jit
+    def by_hand(params, batch, key):
+        z = sac.encode(cfg.sac, params["encoder"], batch.obs)
+        predicted, _ = model.dynamics.apply(params["dynamics"], z, batch.action, jnp.zeros((2, 3, 0)))
+        return jnp.mean((model.decoder.apply(params["decoder"], predicted)
+                         - losses.dequantised_frames(key, batch.next_obs)) ** 2)
+    want = by_hand(params, batch, k[2])
     np.testing.assert_allclose(metrics["reconstruction_loss"], want, rtol=1e-5)
     np.testing.assert_allclose(total, metrics["model_loss"] + metrics["reward_loss"] + want, rtol=1e-5)
 

@@ -118,12 +118,13 @@ def test_an_mlp_in_bf16_has_float32_parameters_and_gradients_within_bf16_toleran
     x, y = jax.random.normal(k[0], (256, 17)), jax.random.normal(k[1], (256, 3))
     mlp32, loss32 = _mlp_loss("f32")
     mlp16, loss16 = _mlp_loss("bf16")
-    params = mlp32.init(k[2], x)
+    # Jitted here and below: eagerly, each is ~100s of op compiles.
+    params, params16 = jax.jit(mlp32.init)(k[2], x), jax.jit(mlp16.init)(k[2], x)
     # The same tree (names, shapes, init): a checkpoint reads in either precision.
-    assert jax.tree.structure(params) == jax.tree.structure(mlp16.init(k[2], x))
-    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(mlp16.init(k[2], x))):
+    assert jax.tree.structure(params) == jax.tree.structure(params16)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(params16)):
         np.testing.assert_array_equal(a, b)
-    g32, g16 = jax.grad(loss32)(params, x, y), jax.grad(loss16)(params, x, y)
+    g32, g16 = jax.jit(jax.grad(loss32))(params, x, y), jax.jit(jax.grad(loss16))(params, x, y)
     # bf16 keeps 8 significant bits (relative rounding 2^-9 = 0.2%). On random targets the
     # gradient is a sum of terms that mostly cancel, so the error grows layer by layer going
     # back: measured 0.1-0.4% at the last layer and 1-5% at the first over three seeds. A wrong
@@ -225,8 +226,8 @@ def test_a_pixel_encoder_in_bf16_has_the_gradients_of_autodiff_through_bf16_conv
     k = jax.random.split(jax.random.PRNGKey(2), 2)
     obs = jax.random.randint(k[0], (8, 20, 20, 6), 0, 256).astype(jnp.uint8)
     encoders = {(g, p): networks.PixelEncoder(8, 2, 10, g, p) for g in ("patches", "lax") for p in ("f32", "bf16")}
-    params = encoders["lax", "f32"].init(k[1], obs)
-    grads = {name: jax.tree.leaves(jax.grad(lambda p, e=e: jnp.sum(e.apply(p, obs) ** 2))(params))
+    params = jax.jit(encoders["lax", "f32"].init)(k[1], obs)     # jitted: eagerly, hundreds of op compiles
+    grads = {name: jax.tree.leaves(jax.jit(jax.grad(lambda p, e=e: jnp.sum(e.apply(p, obs) ** 2)))(params))
              for name, e in encoders.items()}
     rel = lambda a, b: [np.linalg.norm(x - y) / np.linalg.norm(x) for x, y in zip(grads[a], grads[b])]
     assert max(rel(("lax", "bf16"), ("patches", "bf16"))) < 0.02

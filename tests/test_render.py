@@ -77,8 +77,8 @@ def test_pixel_observations_are_rendered_inside_the_jitted_step(family):
     assert "callback" not in jaxpr and "pure_callback" not in jaxpr
     stepped = fam.step(state, action)
     assert np.array_equal(stepped.obs[..., :6], state.obs[..., 3:])
-    model = fam.member_model(3)
-    newest = fam.frame(model, jax.tree.map(lambda x: x[3], stepped.env))
+    # Member 3's frame drawn alone, outside the step (jitted: eagerly it is ~500 op compiles).
+    newest = jax.jit(lambda env: fam.frame(fam.member_model(3), jax.tree.map(lambda x: x[3], env)))(stepped.env)
     assert np.array_equal(stepped.obs[3, ..., 6:], newest)
     for _ in range(10):
         stepped = fam.step(stepped, action)

@@ -31,7 +31,7 @@ def test_stacks_rebuilt_from_a_real_pixel_rollout():
                     sticky_p=0.5, action_repeat=1)
     members = (0, 3, 7)
     model, _ = fam.members_model(members)
-    state = fam.reset_members(model, jax.random.PRNGKey(0), members)
+    state = jax.jit(lambda k: fam.reset_members(model, k, members))(jax.random.PRNGKey(0))   # eagerly: 100s of compiles
     dense, frames = _dense_and_frames(fam.obs_spec, 3, 10, fam.episode_length)
     add_dense, add_frames = jax.jit(replay_lib.add), jax.jit(replay_lib.add)
     step = jax.jit(lambda s, a: fam.step_members(model, s, a, auto_reset=False))
@@ -52,7 +52,7 @@ def test_stacks_rebuilt_from_a_real_pixel_rollout():
     np.testing.assert_array_equal(nxt, np.asarray(dense.data.next_obs).astype(np.uint8))
     # One frame per step plus the reset frames, not 2 x 3 per transition.
     assert frames.frames.frames.shape[1] == replay_lib.frame_capacity(10, 4, 3)
-    batch = replay_lib.sample(frames, jax.random.PRNGKey(2), 64)
+    batch = jax.jit(replay_lib.sample, static_argnums=2)(frames, jax.random.PRNGKey(2), 64)
     assert batch.obs.shape == (3, 64, 12, 12, 9) and batch.obs.dtype == jnp.uint8
     for row, m in enumerate(members):
         assert np.all(np.asarray(batch.member[row]) == m)

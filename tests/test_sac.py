@@ -346,7 +346,7 @@ ENC = SACConfig(hidden=(32, 32), actor_update_period=2, target_update_period=3, 
 
 
 def test_encoder_trained_by_the_critic_only_and_its_target_by_polyak(batch):
-    agent = sac.init(jax.random.PRNGKey(0), OBS_SPEC, ACT, ENC)
+    agent = jax.jit(lambda k: sac.init(k, OBS_SPEC, ACT, ENC))(jax.random.PRNGKey(0))   # eagerly: 100s of op compiles
     assert agent.encoder_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape == (OBS, 16)
     assert agent.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0] == ENC.latent_dim
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
@@ -354,11 +354,13 @@ def test_encoder_trained_by_the_critic_only_and_its_target_by_polyak(batch):
     # The actor's loss does not reach φ (the original's detach); the critic's does.
     actor_of_encoder = lambda enc: sac.actor_loss_fn(agent.actor_params, agent, ENC, sac.actor_features(
         agent.replace(encoder_params=enc), ENC, flat.obs), key)[0]
-    assert all(float(jnp.abs(g).max()) == 0 for g in jax.tree.leaves(jax.grad(actor_of_encoder)(agent.encoder_params)))
+    grads = jax.jit(jax.grad(actor_of_encoder))(agent.encoder_params)
+    assert all(float(jnp.abs(g).max()) == 0 for g in jax.tree.leaves(grads))
     critic_of_encoder = lambda enc: sac.critic_loss_fn(agent.critic_params, agent, ENC, flat.obs, flat.action,
                                                        flat.reward, flat.terminated, flat.next_obs, key,
                                                        encoder_params=enc)[0]
-    assert all(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(jax.grad(critic_of_encoder)(agent.encoder_params)))
+    grads = jax.jit(jax.grad(critic_of_encoder))(agent.encoder_params)
+    assert all(float(jnp.abs(g).max()) > 0 for g in jax.tree.leaves(grads))
     update = jax.jit(lambda a, step: sac.update(a, ENC, batch, key, jnp.int32(step)))
     still, _ = update(agent, 2)                   # actor step, no target step
     assert not _tree_equal(still.encoder_params, agent.encoder_params)
@@ -369,6 +371,6 @@ def test_encoder_trained_by_the_critic_only_and_its_target_by_polyak(batch):
                  moved.target_encoder_params, expected)
     # The target reads the target encoder: moving it changes the critic loss.
     shifted = agent.replace(target_encoder_params=jax.tree.map(lambda x: x + 0.1, agent.target_encoder_params))
-    loss = lambda a: sac.critic_loss_fn(a.critic_params, a, ENC, flat.obs, flat.action, flat.reward,
-                                        flat.terminated, flat.next_obs, key)[0]
+    loss = jax.jit(lambda a: sac.critic_loss_fn(a.critic_params, a, ENC, flat.obs, flat.action, flat.reward,
+                                                flat.terminated, flat.next_obs, key)[0])
     assert float(loss(shifted)) != float(loss(agent))

@@ -1,0 +1,72 @@
+"""Where the test suite's seconds go: its traces, lowerings and backend compiles, by test.
+
+    HIPJAX_TESTS_COMPILE_CENSUS=/tmp/census .venv/bin/python -m pytest
+    .venv/bin/python experiments/compile_census.py /tmp/census [--top 25]
+
+tests/conftest.py writes one JSON line per event when HIPJAX_TESTS_COMPILE_CENSUS names a
+directory. A backend compile is a persistent-cache hit (seconds to read it back) or a miss (a real
+XLA compile). A function compiled as a miss by several tests is a program they might share; the
+same name with different shapes is a different program, so the list is a lead, not a proof.
+Subprocesses that tests start (the devices test, the CLI tests) are not counted. Traces can nest
+(a jit traced inside another), so trace seconds may double-count; compiles do not nest.
+"""
+
+import argparse
+import collections
+import glob
+import json
+import os
+
+
+def load(directory: str) -> list[dict]:
+    rows = []
+    for path in sorted(glob.glob(os.path.join(directory, "*.jsonl"))):
+        with open(path) as f:
+            rows += [json.loads(line) for line in f]
+    return rows
+
+
+def report(rows: list[dict], top: int) -> str:
+    out = []
+    kinds = collections.defaultdict(lambda: [0, 0.0])
+    for r in rows:
+        key = r["kind"] if r["kind"] != "compile" else ("compile, hit" if r["hit"] else "compile, miss")
+        kinds[key][0] += 1
+        kinds[key][1] += r["s"]
+    out.append("| event | count | seconds |\n|---|---|---|")
+    out += [f"| {k} | {n} | {s:.1f} |" for k, (n, s) in sorted(kinds.items())]
+
+    by_file = collections.defaultdict(lambda: collections.Counter())
+    by_test = collections.defaultdict(lambda: collections.Counter())
+    for r in rows:
+        kind = r["kind"] if r["kind"] != "compile" else ("hit" if r["hit"] else "miss")
+        by_test[r["test"]][kind] += r["s"]
+        by_file[r["test"].split("::")[0]][kind] += r["s"]
+    out.append("\nby file (seconds): trace, lower, miss, hit\n")
+    for name, c in sorted(by_file.items(), key=lambda kv: -sum(kv[1].values())):
+        out.append(f"  {c['trace']:7.1f} {c['lower']:6.1f} {c['miss']:7.1f} {c['hit']:5.1f}  {name}")
+    out.append(f"\nthe {top} tests with the most seconds of misses: trace, lower, miss, hit\n")
+    for name, c in sorted(by_test.items(), key=lambda kv: -kv[1]["miss"])[:top]:
+        out.append(f"  {c['trace']:7.1f} {c['lower']:6.1f} {c['miss']:7.1f} {c['hit']:5.1f}  {name}")
+
+    misses = collections.defaultdict(list)
+    for r in rows:
+        if r["kind"] == "compile" and not r["hit"]:
+            misses[r["fun"]].append(r)
+    out.append(f"\nthe {top} functions with the most seconds of misses: count, seconds, tests\n")
+    for fun, rs in sorted(misses.items(), key=lambda kv: -sum(r["s"] for r in kv[1]))[:top]:
+        tests = sorted({r["test"].split("::")[0].replace("tests/", "") for r in rs})
+        out.append(f"  {len(rs):4d} {sum(r['s'] for r in rs):7.1f}  {fun}  ({', '.join(tests)})")
+    return "\n".join(out)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("directory")
+    parser.add_argument("--top", type=int, default=25)
+    args = parser.parse_args()
+    print(report(load(args.directory), args.top))
+
+
+if __name__ == "__main__":
+    main()
