@@ -17,6 +17,8 @@ import glob
 import json
 import os
 
+SMALL_S = 0.2
+
 
 def load(directory: str) -> list[dict]:
     rows = []
@@ -35,6 +37,10 @@ def report(rows: list[dict], top: int) -> str:
         kinds[key][1] += r["s"]
     out.append("| event | count | seconds |\n|---|---|---|")
     out += [f"| {k} | {n} | {s:.1f} |" for k, (n, s) in sorted(kinds.items())]
+    # Eager ops (each jnp call outside a jit is its own lowering and compile) and small functions.
+    small = [r for r in rows if r["kind"] in ("lower", "compile") and not r.get("hit") and r["s"] < SMALL_S]
+    out.append(f"\nlowerings and missed compiles under {SMALL_S} s each (eager ops, small functions): "
+               f"{len(small)}, {sum(r['s'] for r in small):.1f} s")
 
     by_file = collections.defaultdict(lambda: collections.Counter())
     by_test = collections.defaultdict(lambda: collections.Counter())
@@ -48,6 +54,13 @@ def report(rows: list[dict], top: int) -> str:
     out.append(f"\nthe {top} tests with the most seconds of misses: trace, lower, miss, hit\n")
     for name, c in sorted(by_test.items(), key=lambda kv: -kv[1]["miss"])[:top]:
         out.append(f"  {c['trace']:7.1f} {c['lower']:6.1f} {c['miss']:7.1f} {c['hit']:5.1f}  {name}")
+
+    eager = collections.Counter()
+    for r in small:
+        eager[r["test"]] += r["s"]
+    out.append(f"\nthe {top} tests with the most seconds of lowerings and compiles under {SMALL_S} s: a jit around "
+               "their eager code pays one compile instead\n")
+    out += [f"  {s:7.1f}  {name}" for name, s in eager.most_common(top)]
 
     misses = collections.defaultdict(list)
     for r in rows:

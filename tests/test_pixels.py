@@ -2,6 +2,8 @@
 the adjoint of the strided one), the encoder and decoder shapes of the original, and every
 algorithm traced on frames."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -49,17 +51,19 @@ def test_upsampled_convolution_is_the_adjoint_of_the_strided_one(side, stride):
 
 @pytest.mark.parametrize("size", [84, 64, 65])
 def test_encoder_and_decoder_are_the_originals(size):
+    # Shapes only, so traced (eval_shape): run eagerly, each network is ~100 op compiles.
     encoder = networks.PixelEncoder(filters=32, layers=4, latent_dim=50)
-    obs = jnp.zeros((2, 5, size, size, 9), jnp.uint8)
-    params = encoder.init(jax.random.PRNGKey(0), obs)
-    assert encoder.apply(params, obs).shape == (2, 5, 50)
+    obs = jax.ShapeDtypeStruct((2, 5, size, size, 9), jnp.uint8)
+    params = jax.eval_shape(encoder.init, jax.random.PRNGKey(0), obs)
+    assert jax.eval_shape(encoder.apply, params, obs).shape == (2, 5, 50)
     side = networks.conv_output_side(size, 4)
     assert side == {84: 35, 64: 25, 65: 26}[size]                     # 84 -> 41 -> 39 -> 37 -> 35
-    count = sum(x.size for x in jax.tree.leaves(params))
+    count = sum(math.prod(x.shape) for x in jax.tree.leaves(params))
     assert count == (9 * 9 * 32 + 32) + 3 * (9 * 32 * 32 + 32) + (32 * side * side * 50 + 50) + 2 * 50
     decoder = networks.PixelDecoder(filters=32, layers=4, image_size=size, channels=9)
-    z = jnp.zeros((3, 50))
-    assert decoder.apply(decoder.init(jax.random.PRNGKey(1), z), z).shape == (3, size, size, 9)
+    z = jax.ShapeDtypeStruct((3, 50), jnp.float32)
+    out = jax.eval_shape(lambda k, z: decoder.apply(decoder.init(k, z), z), jax.random.PRNGKey(1), z)
+    assert out.shape == (3, size, size, 9)
 
 
 def test_reconstruction_target_is_five_bit_dequantised():
