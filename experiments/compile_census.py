@@ -7,6 +7,7 @@ tests/conftest.py writes one JSON line per event when HIPJAX_TESTS_COMPILE_CENSU
 directory. A backend compile is a persistent-cache hit (seconds to read it back) or a miss (a real
 XLA compile). A function compiled as a miss by several tests is a program they might share; the
 same name with different shapes is a different program, so the list is a lead, not a proof.
+Use a fresh DIR per run: each worker appends to a file named by its process id.
 Subprocesses that tests start (the devices test, the CLI tests) are not counted. Traces can nest
 (a jit traced inside another), so trace seconds may double-count; compiles do not nest.
 """
@@ -28,11 +29,16 @@ def load(directory: str) -> list[dict]:
     return rows
 
 
+def _label(r: dict) -> str:
+    """trace, lower, hit or miss."""
+    return r["kind"] if r["kind"] != "compile" else ("hit" if r["hit"] else "miss")
+
+
 def report(rows: list[dict], top: int) -> str:
     out = []
     kinds = collections.defaultdict(lambda: [0, 0.0])
     for r in rows:
-        key = r["kind"] if r["kind"] != "compile" else ("compile, hit" if r["hit"] else "compile, miss")
+        key = {"hit": "compile, hit", "miss": "compile, miss"}.get(_label(r), r["kind"])
         kinds[key][0] += 1
         kinds[key][1] += r["s"]
     out.append("| event | count | seconds |\n|---|---|---|")
@@ -42,12 +48,11 @@ def report(rows: list[dict], top: int) -> str:
     out.append(f"\nlowerings and missed compiles under {SMALL_S} s each (eager ops, small functions): "
                f"{len(small)}, {sum(r['s'] for r in small):.1f} s")
 
-    by_file = collections.defaultdict(lambda: collections.Counter())
-    by_test = collections.defaultdict(lambda: collections.Counter())
+    by_file = collections.defaultdict(collections.Counter)
+    by_test = collections.defaultdict(collections.Counter)
     for r in rows:
-        kind = r["kind"] if r["kind"] != "compile" else ("hit" if r["hit"] else "miss")
-        by_test[r["test"]][kind] += r["s"]
-        by_file[r["test"].split("::")[0]][kind] += r["s"]
+        by_test[r["test"]][_label(r)] += r["s"]
+        by_file[r["test"].split("::")[0]][_label(r)] += r["s"]
     out.append("\nby file (seconds): trace, lower, miss, hit\n")
     for name, c in sorted(by_file.items(), key=lambda kv: -sum(kv[1].values())):
         out.append(f"  {c['trace']:7.1f} {c['lower']:6.1f} {c['miss']:7.1f} {c['hit']:5.1f}  {name}")

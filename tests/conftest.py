@@ -64,7 +64,8 @@ def pytest_sessionfinish(session):
 # HIPJAX_TESTS_COMPILE_CENSUS=DIR: every worker writes, per test, each jaxpr trace, lowering and
 # backend compile (a persistent-cache hit or a miss) with its function name and seconds, as JSON
 # lines; experiments/compile_census.py sums them. The suite's time is mostly these, and a miss
-# that another test also pays is a program two tests could share.
+# that another test also pays is a program two tests could share. Use a fresh DIR per run: the
+# files are appended to, one per worker process.
 _CENSUS_DIR = os.environ.get("HIPJAX_TESTS_COMPILE_CENSUS")
 if _CENSUS_DIR:
     import json
