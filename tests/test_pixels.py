@@ -51,9 +51,9 @@ def test_upsampled_convolution_is_the_adjoint_of_the_strided_one(side, stride):
 
 @pytest.mark.parametrize("size", [84, 64, 65])
 def test_encoder_and_decoder_are_the_originals(size):
-    # Shapes and parameter counts only, so traced (eval_shape), not run: eagerly, each network was
-    # ~100 op compiles. These sizes are not run; a 2-layer encoder on 16-pixel frames runs in the
-    # compiled pixel chunk below.
+    # Shapes and parameter counts only, traced with eval_shape (run eagerly, each network was ~100 op
+    # compiles). These sizes are not run; a 2-layer encoder on 16-pixel frames runs in the compiled
+    # pixel chunk below.
     encoder = networks.PixelEncoder(filters=32, layers=4, latent_dim=50)
     obs = jax.ShapeDtypeStruct((2, 5, size, size, 9), jnp.uint8)
     params = jax.eval_shape(encoder.init, jax.random.PRNGKey(0), obs)
