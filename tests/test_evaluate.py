@@ -1,6 +1,8 @@
 """Few-shot θ adaptation, k-step model error and the few-shot collection (hipjax/evaluate.py)
 on a small random agent: against plain unrolls, and never across an episode."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,33 +42,45 @@ def setup():
         "sac.hidden": (16, 16), "sac.encoder_hidden": (16,), "hipbmdp.model_hidden": 16,
         "sac.latent_dim": 8, "hipbmdp.theta_dim": 4, "hipbmdp.psi_hidden": 8})
     parts = HiPBMDP(config, jax.ShapeDtypeStruct((O,), jnp.float32), A, TRAIN)
-    agent = jax.jit(parts.init)(jax.random.PRNGKey(0))     # jitted, here and below: eagerly, hundreds of op compiles
+    agent = jax.jit(parts.init)(jax.random.PRNGKey(0))     # jitted: eagerly, hundreds of op compiles
     return parts, agent, _trajectory(jax.random.PRNGKey(1), K), _trajectory(jax.random.PRNGKey(2), L)
+
+
+# Jitted once per module (parts and k static): eagerly, each call was hundreds of op compiles.
+@functools.partial(jax.jit, static_argnums=0)
+def _encode(parts, params, obs):
+    return parts.encode(params, obs)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _dynamics_step(parts, params, z, action, theta):
+    return parts.dynamics.apply(params, z, action, theta)[0]
 
 
 def _plain_error(parts, agent, theta, held, k, done=()):
     """The k-step error by hand: windows that contain an episode end before their last step are skipped."""
-    encode, dynamics = jax.jit(parts.encode), jax.jit(parts.dynamics.apply)
-    z = np.asarray(encode(agent.sac.encoder_params, held.obs))
-    z_next = np.asarray(encode(agent.sac.encoder_params, held.next_obs))
+    z = np.asarray(_encode(parts, agent.sac.encoder_params, held.obs))
+    z_next = np.asarray(_encode(parts, agent.sac.encoder_params, held.next_obs))
     starts = [s for s in range(L - k + 1) if not any(s <= t < s + k - 1 for t in done)]
     want = np.zeros(M)
     for s in starts:
         z_hat, errs = z[s], []
         for t in range(k):
-            z_hat = dynamics(agent.dynamics_params, z_hat, held.action[s + t], theta)[0]
+            z_hat = _dynamics_step(parts, agent.dynamics_params, z_hat, held.action[s + t], theta)
             errs.append(np.linalg.norm(np.asarray(z_hat) - z_next[s + t], axis=-1))
         want += np.mean(errs, axis=0) / len(starts)
     return want
 
 
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _k_step_error(parts, agent, theta, held, k):
+    encode = lambda o: parts.encode(agent.sac.encoder_params, o)
+    return evaluate.k_step_error(parts, agent, theta, encode(held.obs), encode(held.next_obs),
+                                 held.action, k, jnp.maximum(held.terminated, held.truncated))
+
+
 def _k_step(parts, agent, theta, held, k):
-    @jax.jit
-    def error(agent, theta, held):
-        encode = lambda o: parts.encode(agent.sac.encoder_params, o)
-        return evaluate.k_step_error(parts, agent, theta, encode(held.obs), encode(held.next_obs),
-                                     held.action, k, jnp.maximum(held.terminated, held.truncated))
-    return np.asarray(error(agent, theta, held))
+    return np.asarray(_k_step_error(parts, agent, theta, held, k))
 
 
 def test_k_step_error_matches_a_plain_unroll(setup):
@@ -92,17 +106,15 @@ def test_k_step_error_leaves_out_windows_across_an_episode_end(setup):
                                   [True, True, True, False, False, True, True, True])
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def _loss(parts, agent, theta, fit):
     """Each member's own model loss by hand: mean over latent dims of the squared error, plus the reward's."""
-    @jax.jit
-    def loss(agent, theta, fit):
-        z = parts.encode(agent.sac.encoder_params, fit.obs)
-        z_next = parts.encode(agent.sac.encoder_params, fit.next_obs)
-        th = jnp.broadcast_to(theta, z.shape[:-1] + theta.shape[-1:])
-        mean, _ = parts.dynamics.apply(agent.dynamics_params, z, fit.action, th)
-        r = parts.reward.apply(agent.reward_params, jnp.concatenate([mean, th], -1))[..., 0]
-        return (jnp.mean((mean - z_next) ** 2, -1) + (r - fit.reward) ** 2).mean(0)
-    return np.asarray(loss(agent, theta, fit))
+    z = parts.encode(agent.sac.encoder_params, fit.obs)
+    z_next = parts.encode(agent.sac.encoder_params, fit.next_obs)
+    th = jnp.broadcast_to(theta, z.shape[:-1] + theta.shape[-1:])
+    mean, _ = parts.dynamics.apply(agent.dynamics_params, z, fit.action, th)
+    r = parts.reward.apply(agent.reward_params, jnp.concatenate([mean, th], -1))[..., 0]
+    return (jnp.mean((mean - z_next) ** 2, -1) + (r - fit.reward) ** 2).mean(0)
 
 
 def test_fewshot_adaptation_fits_theta_per_member_and_changes_nothing_else(setup):
