@@ -179,7 +179,7 @@ def main(argv=None) -> int:
                                   "under experiments/results/bench)")
     _add_train_args(bench_p, defaults, preset, resume=False, helps={
         "steps": "loop steps of one timed call, the bench's chunk (default: the config's chunk_steps; --quick: 500)",
-        "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8"})
+        "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8 (n seeds at K / n loop steps)"})
     bench_p.add_argument("--quick", action="store_true",
                          help="2 repeats, K = 500 loop steps, seeds rows 1 and 2, no sweep or devices rows "
                               "(~10 minutes on 2 cores)")

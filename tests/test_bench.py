@@ -50,6 +50,12 @@ def test_every_row_is_measured_and_printed(result):
     assert {(s["in"], s["out"]) for s in rows["matmul_ceiling"]["shapes"]} >= {(16, 16)}
     assert rows["compile"]["chunk_s"] > 0 and rows["compile"]["evaluation_s"] > 0
     assert [s["seeds"] for s in rows["seeds"]] == [1, 2]
+    # n runs time chunks of K / n loop steps; their seconds per run are scaled to K.
+    assert [s["loop_steps"] for s in rows["seeds"]] == [20, 10] and rows["sweep"]["loop_steps"] == 10
+    two = rows["seeds"][1]
+    assert two["seconds_per_seed"] == pytest.approx(min(two["seconds"]) / 2 * 20 / 10)
+    assert two["seconds_per_seed_median"] == pytest.approx(np.median(two["seconds"]) / 2 * 20 / 10)
+    assert two["env_steps_per_s"] == pytest.approx(2 * 10 * 4 / min(two["seconds"]))
     # The sweep row: 2 values of one seed, the runs of the seeds 2 row, timed in the same rounds.
     assert rows["sweep"]["runs"] == 2 and rows["sweep"]["seeds"] == 1 and rows["sweep"]["sweep"].count(",") == 1
     assert len(rows["sweep"]["over_seeds"]) == len(rows["seeds"][1]["seconds"])

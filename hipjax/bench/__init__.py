@@ -32,7 +32,9 @@ a rate row reports its best call.
   update, as Brax's SAC does, instead of the paper's every second loop step: the same FLOPs as
   the peer, so program/peer is reported both ways.
 - compile: chunk and evaluation compile seconds (`Program.compiled`).
-- seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed-chunk.
+- seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed per K loop
+  steps. Each row times chunks of K / n loop steps, scaled to K, so every call costs about one
+  1-seed chunk; the sweep row and the devices rows (2 runs) likewise.
 
 Other row sets, each instead of these: `--render` (hipjax.bench.render), `--conv`
 (hipjax.bench.conv), `--precision` (hipjax.bench.precision: products, update and program in

@@ -237,6 +237,6 @@ def program_rates(program: Program, samples: list[float]) -> dict:
     k, t = cfg.chunk_steps, len(program.train_members)
     best = min(samples)
     runs = program.runs        # seeds x sweep points
-    return {"seeds": cfg.seeds, "runs": runs, "env_steps_per_s": runs * k * t / best,
+    return {"seeds": cfg.seeds, "runs": runs, "loop_steps": k, "env_steps_per_s": runs * k * t / best,
             "updates_per_s": runs * k * updates_per_loop_step(cfg, t) / best, "seconds": samples,
             "seconds_per_seed": best / runs}

@@ -52,7 +52,7 @@ def _devices_main(config_json: str, repeats: int) -> None:
         timers[d], compiles[d] = program_timer(program, jax.random.PRNGKey(cfg.seed), with_eval_compile=False)
     samples = interleaved(timers, repeats)
     ratios = [one / two for one, two in zip(samples[1], samples[2])]
-    print(json.dumps({"runs": 2, "cores": os.cpu_count(), "devices": jax.device_count(),
+    print(json.dumps({"runs": 2, "loop_steps": cfg.chunk_steps, "cores": os.cpu_count(), "devices": jax.device_count(),
                       "seconds": {d: s for d, s in samples.items()}, "ratios": ratios, "ratio": median(ratios),
                       "rates": {d: program_rates(programs[d], samples[d])["env_steps_per_s"] for d in programs},
                       "compile_chunk_s": {d: c["compile_chunk_s"] for d, c in compiles.items()}}))

@@ -40,6 +40,16 @@ TARGETS = {"efficiency": 0.85, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
 PEER_SCHEDULE = {"sac.actor_update_period": 1, "sac.target_update_period": 1, "sac.update_order": "parallel"}
 
 
+def runs_steps(k: int, runs: int) -> int:
+    """The chunk of a row that trains `runs` runs at once: K / runs loop steps (at least 1)."""
+    return max(1, k // runs)
+
+
+def per_k(rates: dict, k: int) -> dict:
+    """A row's rates with its seconds per run scaled from its own chunk to K loop steps."""
+    return {**rates, "seconds_per_seed": rates["seconds_per_seed"] * k / rates["loop_steps"]}
+
+
 def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: bool = True,
         repeats: int | None = None, out_dir: str | None = DEFAULT_OUT, command: str | None = None,
         program: Program | None = None, seed_counts: tuple[int, ...] | None = None,
@@ -137,19 +147,22 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     del schedule_program
 
     # Seeds rows in interleaved rounds too, so per-seed costs are compared at one machine speed.
+    # n runs time a chunk of K / n loop steps, so that every call costs about one 1-seed chunk:
+    # a chunk's cost is proportional to its loop steps (experiments/seeds_chunk_length_ab.py),
+    # and at K each the rows took 17.5 of the full bench's 38 minutes.
     seed_repeats = min(repeats, 3)
     seed_timers, seed_programs, seed_compile = {1: timers["program"]}, {1: program}, {1: {}}
     for n in seed_counts:
         if n > 1:
-            say(f"  compiling the chunk of {n} seeds ...")
-            seed_programs[n] = Program(dataclasses.replace(cfg, seeds=n), fam)
+            say(f"  compiling the chunk of {n} seeds ({runs_steps(k, n)} loop steps) ...")
+            seed_programs[n] = Program(dataclasses.replace(bench_config(cfg, runs_steps(k, n)), seeds=n), fam)
             seed_timers[n], seed_compile[n] = program_timer(seed_programs[n], k_seeds, with_eval_compile=False)
     # A sweep of as many values as a seeds row (up to 4, to keep the bench's time), one seed each:
-    # the same number of runs.
+    # the same number of runs and loop steps.
     points = max(n for n in seed_counts if n <= 4)
     if sweep_row and points > 1:
-        say(f"  compiling the chunk of a {points}-value sweep ...")
-        seed_programs["sweep"] = Program(scale.sweep_config(cfg, points), fam)
+        say(f"  compiling the chunk of a {points}-value sweep ({runs_steps(k, points)} loop steps) ...")
+        seed_programs["sweep"] = Program(scale.sweep_config(bench_config(cfg, runs_steps(k, points)), points), fam)
         seed_timers["sweep"], seed_compile["sweep"] = program_timer(seed_programs["sweep"], k_seeds,
                                                                     with_eval_compile=False)
     phase("seeds_compile")
@@ -158,19 +171,19 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     phase("seeds_rounds")
     seeds = []
     for n in seed_counts:
-        rec = {**program_rates(seed_programs[n], seed_samples[n]), **seed_compile[n]}
-        rec["seconds_per_seed_median"] = median(seed_samples[n]) / n
+        rec = {**per_k(program_rates(seed_programs[n], seed_samples[n]), k), **seed_compile[n]}
+        rec["seconds_per_seed_median"] = median(seed_samples[n]) / n * k / rec["loop_steps"]
         seeds.append(rec)
     sweep_rec = None
     if "sweep" in seed_timers:
-        sweep_rec = {**program_rates(seed_programs["sweep"], seed_samples["sweep"]), **seed_compile["sweep"],
-                     "sweep": seed_programs["sweep"].config.sweep,
+        sweep_rec = {**per_k(program_rates(seed_programs["sweep"], seed_samples["sweep"]), k),
+                     **seed_compile["sweep"], "sweep": seed_programs["sweep"].config.sweep,
                      "over_seeds": [a / b for a, b in zip(seed_samples["sweep"], seed_samples[points])]}
     del timers, seed_timers, seed_programs
     devices = {"skipped": "--quick"} if quick else None
     if devices is None:
         say("  devices 1 and 2 on forced host devices (a subprocess) ...")
-        devices = scale.devices_rows(cfg, seed_repeats)
+        devices = scale.devices_rows(bench_config(cfg, runs_steps(k, 2)), seed_repeats)
         phase("devices")
 
     # -- derived ----------------------------------------------------------------------------------
@@ -237,18 +250,21 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     ]
     for rec in seeds:
         table.append(_row(f"seeds {rec['seeds']}", rec["env_steps_per_s"], "env-steps/s",
-                          f"all seeds together; {rec['seconds_per_seed']:.3g} s per seed-chunk (median "
+                          f"all seeds together, chunks of {rec['loop_steps']} loop steps; "
+                          f"{rec['seconds_per_seed']:.3g} s per seed per {k} loop steps (median "
                           f"{rec['seconds_per_seed_median']:.3g} s)"
                           + (f", chunk compile {rec['compile_chunk_s']:.1f} s" if rec["seeds"] > 1 else "")))
     if sweep_rec is not None:
         table.append(_row(f"sweep {points}", sweep_rec["env_steps_per_s"], "env-steps/s",
-                          f"one program training {sweep_rec['sweep']} x 1 seed; {sweep_rec['seconds_per_seed']:.3g} s "
-                          f"per run-chunk; time over seeds {points}: {median(sweep_rec['over_seeds']):.2f} "
+                          f"one program training {sweep_rec['sweep']} x 1 seed, chunks of {sweep_rec['loop_steps']} "
+                          f"loop steps; {sweep_rec['seconds_per_seed']:.3g} s per run per {k} loop steps; "
+                          f"time over seeds {points}: {median(sweep_rec['over_seeds']):.2f} "
                           f"({_span(sweep_rec['over_seeds'])}), chunk compile {sweep_rec['compile_chunk_s']:.1f} s "
                           f"(one compile for all {points} values)"))
     if devices and "skipped" not in devices:
         table.append(_row("speed, devices 2 / 1", devices["ratio"], "x",
-                          f"2 runs (seeds 2) sharded over 2 forced host devices against 1 device, median of "
+                          f"2 runs (seeds 2, chunks of {devices['loop_steps']} loop steps) sharded over 2 "
+                          f"forced host devices against 1 device, median of "
                           f"{len(devices['ratios'])} rounds ({_span(devices['ratios'])}); "
                           + DEVICES_NOTE.format(**devices)))
     elif devices:
@@ -273,7 +289,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                    median(sweep_rec["over_seeds"]) <= 1.15, f"{median(sweep_rec['over_seeds']):.2f} x")]
           if sweep_rec else []),
         _target("per-seed cost falls with seeds", falls,
-                "median per-seed chunk s, "
+                f"median s per seed per {k} loop steps, "
                 + ", ".join(f"{rec['seeds']}: {rec['seconds_per_seed_median']:.3g}" for rec in seeds)),
     ]
     record["wall_s"] = sum(phases.values())
