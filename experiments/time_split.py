@@ -1,7 +1,8 @@
 """Issue 16, item 4: where our program and Brax's SAC spend a loop step, per op class, side by side.
 
 Both programs do the same work (`make bench`'s peer settings: walker_run_v1, 4 training envs,
-one update of 4 x 128 rows per loop step, actor and target every update, f32, no encoder φ).
+one update of 4 x 128 rows per loop step, actor and target every update in Brax's step order, f32,
+no encoder φ).
 Each op class of each program is timed alone in its own jitted `lax.scan` of K loop steps,
 built from that program's own parts (ours from `hipjax`, Brax's from `brax.training`'s public
 modules and Playground's wrapper, as its `sac_train.train` assembles them); `glue` is the whole
@@ -31,6 +32,7 @@ import hipjax
 from hipjax import bench, trainer
 from hipjax import replay as replay_lib
 from hipjax.bench import measure, peer, timing
+from hipjax.bench.suite import PEER_SCHEDULE
 
 CLASSES = ("simulation", "reset", "acting", "sampling", "update")
 
@@ -198,9 +200,11 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--out", default="experiments/results/bench")
     args = ap.parse_args()
+    # The bench's "program, peer schedule" row: Brax's schedule and step order. (The Xeon record,
+    # bench/xeon/time_split-*, predates sac.update_order: ours ran its actor on the new critic.)
     cfg = hipjax.replace(hipjax.Config(), **{
         "env.name": "walker_run_v1", "algo": "sac", "sac.encoder": "none", "sac.hidden": (args.width,) * 2,
-        "sac.actor_update_period": 1, "sac.target_update_period": 1})
+        **PEER_SCHEDULE})
     program = trainer.build(bench.bench_config(cfg, args.steps))
     k = program.config.chunk_steps
     key = jax.random.PRNGKey(0)
