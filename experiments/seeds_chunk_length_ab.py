@@ -11,12 +11,16 @@ phi, the bench's warm-up), each in interleaved rounds:
 - long/short: chunks of K and of K / n loop steps; per round, the ms per seed-loop-step of each
   and their ratio (long over short; 1 = proportional). Each call runs for seconds to minutes, so
   the machine's drift within a round is in the ratio.
+- abba (`--abba`): per round, one chunk of K loop steps and n consecutive chunks of K / n, the
+  two sides in alternating order (ABBA), so both do the same work over the same wall time and
+  advance their replays alike; a linear drift cancels over each pair of rounds.
 - fit (`--fit 4,8,16,32`): chunks of a few loop steps, each well under a second, so a round sees
   one machine speed; per round, a least-squares line of seconds against loop steps. Its
   intercept is the per-call cost; set against the slope it says what share of a K / n chunk the
   per-call cost is.
 
     python experiments/seeds_chunk_length_ab.py [--seeds 8] [--steps 1000] [--rounds 3] [--out FILE]
+    python experiments/seeds_chunk_length_ab.py --abba [--seeds 8] [--steps 1000] [--rounds 4] [--out FILE]
     python experiments/seeds_chunk_length_ab.py --fit 4,8,16,32 [--rounds 20] [--out FILE]
 """
 
@@ -46,13 +50,15 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1000, help="K: the long chunk; the short one is K / seeds")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--fit", default=None, help="loop steps of the short chunks of the fit, e.g. 4,8,16,32")
-    ap.add_argument("--out", default=None, help="default: experiments/results/seeds_chunk_length_{ab,fit}.json")
+    ap.add_argument("--abba", action="store_true", help="n short chunks against one long, in ABBA order")
+    ap.add_argument("--out", default=None,
+                    help="default: experiments/results/seeds_chunk_length_{ab,abba,fit}.json")
     args = ap.parse_args()
 
     base = hipjax.replace(hipjax.Config(), **{"env.name": args.env, "algo": "sac", "sac.encoder": "none"})
     if args.fit:
         return fit(args, base, [int(v) for v in args.fit.split(",")])
-    args.out = args.out or "experiments/results/seeds_chunk_length_ab.json"
+    args.out = args.out or f"experiments/results/seeds_chunk_length_{'abba' if args.abba else 'ab'}.json"
     lengths = {"long": args.steps, "short": max(1, args.steps // args.seeds)}
     family = trainer.build(bench_config(base, lengths["short"])).family
     timers, compiles = {}, {}
@@ -60,6 +66,8 @@ def main() -> None:
         program = Program(dataclasses.replace(bench_config(base, k), seeds=args.seeds), family)
         print(f"compiling and warming up {args.seeds} seeds x {k} loop steps ...", flush=True)
         timers[name], compiles[name] = program_timer(program, jax.random.PRNGKey(0), with_eval_compile=False)
+    if args.abba:
+        return abba(args, base, lengths, timers, compiles)
     samples = interleaved(timers, args.rounds)
     ms = {name: [1e3 * s / (lengths[name] * args.seeds) for s in samples[name]] for name in lengths}
     ratios = [a / b for a, b in zip(ms["long"], ms["short"])]
@@ -74,6 +82,31 @@ def main() -> None:
     save(record, args.out)
 
 
+def abba(args, base, lengths: dict, timers: dict, compiles: dict) -> None:
+    """Per round: one long call and `seeds` short calls in a row, long first in even rounds."""
+    repeats = lengths["long"] // lengths["short"]
+    samples: dict[str, list] = {"long": [], "short": []}
+    for r in range(args.rounds):
+        for side in (("long", "short") if r % 2 == 0 else ("short", "long")):
+            samples[side].append(timers["long"]() if side == "long" else [timers["short"]() for _ in range(repeats)])
+    work = {"long": lengths["long"], "short": lengths["short"] * repeats}       # loop steps per side per round
+    ms = {"long": [1e3 * s / (work["long"] * args.seeds) for s in samples["long"]],
+          "short": [1e3 * sum(s) / (work["short"] * args.seeds) for s in samples["short"]]}
+    ratios = [a / b for a, b in zip(ms["long"], ms["short"])]
+    record = {"command": "python " + " ".join(sys.argv), "commit": _commit(), "machine": machine_info(),
+              "config": base.to_dict(), "env": args.env, "seeds": args.seeds, "loop_steps": lengths,
+              "short_calls_per_round": repeats, "rounds": args.rounds, "order": "ABBA: long first in even rounds",
+              "seconds": samples, "ms_per_seed_loop_step": ms, "long_over_short": ratios,
+              "median_long_over_short": median(ratios),
+              "pair_means": [(a + b) / 2 for a, b in zip(ratios[::2], ratios[1::2])], "compile": compiles}
+    for r in range(args.rounds):
+        print(f"round {r}: long {ms['long'][r]:.3f} ms, {repeats} x short {ms['short'][r]:.3f} ms per "
+              f"seed-loop-step, long/short {ratios[r]:.3f}")
+    print(f"median long/short: {median(ratios):.3f} (range {min(ratios):.3f}-{max(ratios):.3f}); "
+          f"per ABBA pair: {', '.join(f'{v:.3f}' for v in record['pair_means'])}")
+    save(record, args.out)
+
+
 def fit(args, base, lengths: list[int]) -> None:
     family = trainer.build(bench_config(base, lengths[0])).family
     timers = {}
@@ -81,14 +114,20 @@ def fit(args, base, lengths: list[int]) -> None:
         program = Program(dataclasses.replace(bench_config(base, k), seeds=args.seeds), family)
         print(f"compiling and warming up {args.seeds} seeds x {k} loop steps ...", flush=True)
         timers[k], _ = program_timer(program, jax.random.PRNGKey(0), with_eval_compile=False)
-    samples = interleaved(timers, args.rounds)
+    # Ascending lengths in even rounds, descending in odd ones: a drift within a round would
+    # otherwise lean the line the same way every round.
+    samples = {k: [] for k in lengths}
+    for r in range(args.rounds):
+        for k in (lengths if r % 2 == 0 else lengths[::-1]):
+            samples[k].append(timers[k]())
     lines = [np.polyfit(lengths, [samples[k][r] for k in lengths], 1) for r in range(args.rounds)]
     slope_ms = [1e3 * a for a, _ in lines]
     intercept_ms = [1e3 * b for _, b in lines]
     short = max(1, args.steps // args.seeds)
     share = [b / (b + short * a) for a, b in zip(slope_ms, intercept_ms)]
     record = {"command": "python " + " ".join(sys.argv), "commit": _commit(), "machine": machine_info(),
-              "env": args.env, "seeds": args.seeds, "loop_steps": lengths, "rounds": args.rounds,
+              "config": base.to_dict(), "env": args.env, "seeds": args.seeds, "loop_steps": lengths,
+              "rounds": args.rounds, "order": "ascending in even rounds, descending in odd ones",
               "seconds": {str(k): v for k, v in samples.items()}, "slope_ms_per_loop_step": slope_ms,
               "intercept_ms_per_call": intercept_ms, "median_slope_ms": median(slope_ms),
               "median_intercept_ms": median(intercept_ms), "chunk_of_k_over_n": short,

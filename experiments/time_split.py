@@ -224,7 +224,8 @@ def main() -> None:
                                                                "sampling", "update")},
                             k, episode_length, brax_whole),
     }
-    record = {"command": "python " + " ".join(sys.argv), "machine": timing.machine_info(), "K": k,
+    record = {"command": "python " + " ".join(sys.argv), "machine": timing.machine_info(),
+              "config": program.config.to_dict(), "K": k,
               "width": args.width, "rounds": len(brax_whole), "ms_per_loop_step": split,
               "update": {"ours": ours_info, "brax": brax_info},
               "peer_settings": rec["settings"], "brax_epoch_seconds": brax_whole}

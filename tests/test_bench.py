@@ -56,6 +56,7 @@ def test_every_row_is_measured_and_printed(result):
     assert two["seconds_per_seed"] == pytest.approx(min(two["seconds"]) / 2 * 20 / 10)
     assert two["seconds_per_seed_median"] == pytest.approx(np.median(two["seconds"]) / 2 * 20 / 10)
     assert two["env_steps_per_s"] == pytest.approx(2 * 10 * 4 / min(two["seconds"]))
+    assert rows["sweep"]["seconds_per_seed"] == pytest.approx(min(rows["sweep"]["seconds"]) / 2 * 20 / 10)
     # The sweep row: 2 values of one seed, the runs of the seeds 2 row, timed in the same rounds.
     assert rows["sweep"]["runs"] == 2 and rows["sweep"]["seeds"] == 1 and rows["sweep"]["sweep"].count(",") == 1
     assert len(rows["sweep"]["over_seeds"]) == len(rows["seeds"][1]["seconds"])
@@ -92,6 +93,20 @@ def test_json_and_markdown_are_written(result):
     assert saved["command"] in md and machine["cpu"] in md and f"jax {jax.__version__}" in md
     for name in ROWS:
         assert f"| {name} |" in md
+
+
+def test_rows_of_n_runs_time_k_over_n_loop_steps_and_scale_back_to_k():
+    from hipjax.bench.suite import per_k, runs_steps
+
+    assert [runs_steps(1000, n) for n in (1, 2, 4, 8)] == [1000, 500, 250, 125]
+    assert runs_steps(1001, 8) == 125                 # floored; per_k scales by the actual 125
+    # At least 2 loop steps, so the warm-up (at most half a chunk) ends inside the first chunk.
+    assert (runs_steps(10, 8), runs_steps(3, 8), runs_steps(1, 8)) == (2, 2, 1)
+    assert bench.bench_config(hipjax.Config(), runs_steps(10, 8)).warmup_steps == 1
+    rates = {"runs": 4, "loop_steps": 250, "seconds_per_seed": 9.0}
+    scaled = per_k(rates, [3.0, 1.0, 2.0], 1000)      # seconds per call of 4 runs x 250 loop steps
+    assert scaled["seconds_per_seed"] == pytest.approx(1.0 / 4 * 4)
+    assert scaled["seconds_per_seed_median"] == pytest.approx(2.0 / 4 * 4)
 
 
 def test_bench_config_makes_every_timed_chunk_all_updates():

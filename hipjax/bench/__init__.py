@@ -4,7 +4,8 @@
 
 K = the loop steps of one measurement (`--steps`, default the config's chunk_steps); the
 program is built with chunk_steps = K, one seed (the `seeds` rows cover 1, 2, 4, 8 seeds) and
-a warm-up of at most K/2 loop steps, so every chunk after the first is all updates. Every
+a warm-up of at most K/2 loop steps, so every chunk after the first is all updates. The rows
+that train n runs at once (seeds, sweep, devices) time chunks of K / n loop steps instead. Every
 timed call comes after a warm-up call (compile excluded); all samples are kept in the JSON.
 
 This machine's speed drifts by tens of percent over minutes, so each ratio is taken between
@@ -34,7 +35,8 @@ a rate row reports its best call.
 - compile: chunk and evaluation compile seconds (`Program.compiled`).
 - seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed per K loop
   steps. Each row times chunks of K / n loop steps, scaled to K, so every call costs about one
-  1-seed chunk; the sweep row and the devices rows (2 runs) likewise.
+  1-seed chunk; the sweep row is scaled alike. The devices rows (2 runs) time chunks of K / 2
+  too, and report their ratio unscaled.
 
 Other row sets, each instead of these: `--render` (hipjax.bench.render), `--conv`
 (hipjax.bench.conv), `--precision` (hipjax.bench.precision: products, update and program in

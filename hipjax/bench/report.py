@@ -55,7 +55,9 @@ def markdown(record: dict) -> str:
     m = record["machine"]
     lines = [f"# Bench: {record['algo']} on {record['env']}", "",
              f"- date: {record['date']}",
-             f"- machine: {m['cpu']}, {m['cores']} cores"
+             f"- machine: {m['cpu']}"
+             + (f" (cpu family/model {m['cpu_family_model']})" if m.get("cpu_family_model") else "")
+             + f", {m['cores']} cores"
              + (f" ({m['cores_usable']} usable)" if "cores_usable" in m else "")
              + (f", load average {', '.join(f'{x:.1f}' for x in m['load_average'])} at the start"
                 if "load_average" in m else ""),
@@ -64,7 +66,8 @@ def markdown(record: dict) -> str:
              f"Python {m['python']}, backend {m['backend']}",
              f"- work: K = {record['loop_steps']} loop steps x {record['members']} training members, "
              f"{record['updates_per_loop_step']} update(s) per loop step; {record['statistic']}, "
-             f"{record['repeats']} repeats after a warm-up call (compile excluded)",
+             f"{record['repeats']} repeats after a warm-up call (compile excluded); the rows of n runs (seeds, "
+             "sweep, devices) time chunks of K / n loop steps in at most 3 rounds",
              "", "```", record["command"], "```", "",
              "| row | value | unit | detail |", "|---|---:|---|---|"]
     lines += [f"| {r['name']} | {_fmt(r['value'], r['unit'])} | {r['unit']} | {r['detail']} |" for r in record["table"]]

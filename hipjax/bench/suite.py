@@ -41,13 +41,16 @@ PEER_SCHEDULE = {"sac.actor_update_period": 1, "sac.target_update_period": 1, "s
 
 
 def runs_steps(k: int, runs: int) -> int:
-    """The chunk of a row that trains `runs` runs at once: K / runs loop steps (at least 1)."""
-    return max(1, k // runs)
+    """The chunk of a row that trains `runs` runs at once: K / runs loop steps, and at least 2
+    (or K), so that its warm-up (at most half a chunk, `bench_config`) ends inside its first."""
+    return max(min(k, 2), k // runs)
 
 
-def per_k(rates: dict, k: int) -> dict:
-    """A row's rates with its seconds per run scaled from its own chunk to K loop steps."""
-    return {**rates, "seconds_per_seed": rates["seconds_per_seed"] * k / rates["loop_steps"]}
+def per_k(rates: dict, samples: list[float], k: int) -> dict:
+    """A row's rates with its seconds per run, best and median, scaled from its own chunk to K
+    loop steps."""
+    scale = k / (rates["runs"] * rates["loop_steps"])
+    return {**rates, "seconds_per_seed": min(samples) * scale, "seconds_per_seed_median": median(samples) * scale}
 
 
 def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: bool = True,
@@ -171,12 +174,11 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     phase("seeds_rounds")
     seeds = []
     for n in seed_counts:
-        rec = {**per_k(program_rates(seed_programs[n], seed_samples[n]), k), **seed_compile[n]}
-        rec["seconds_per_seed_median"] = median(seed_samples[n]) / n * k / rec["loop_steps"]
-        seeds.append(rec)
+        seeds.append({**per_k(program_rates(seed_programs[n], seed_samples[n]), seed_samples[n], k),
+                      **seed_compile[n]})
     sweep_rec = None
     if "sweep" in seed_timers:
-        sweep_rec = {**per_k(program_rates(seed_programs["sweep"], seed_samples["sweep"]), k),
+        sweep_rec = {**per_k(program_rates(seed_programs["sweep"], seed_samples["sweep"]), seed_samples["sweep"], k),
                      **seed_compile["sweep"], "sweep": seed_programs["sweep"].config.sweep,
                      "over_seeds": [a / b for a, b in zip(seed_samples["sweep"], seed_samples[points])]}
     del timers, seed_timers, seed_programs

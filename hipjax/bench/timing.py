@@ -53,18 +53,24 @@ def median(values) -> float:
 
 
 def machine_info() -> dict:
-    cpu = platform.processor() or "unknown"
+    first: dict[str, str] = {}         # the first processor's block of /proc/cpuinfo
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
+                if not line.strip():
                     break
+                name, _, value = line.partition(":")
+                first.setdefault(name.strip(), value.strip())
     except OSError:
         pass
+    cpu = first.get("model name") or platform.processor() or "unknown"
+    # "AMD EPYC" alone names several core generations (this project has met Zen 3 and Zen 4
+    # under it), whose rates do not compare: the family and model numbers tell them apart.
+    family_model = (f"{first['cpu family']}/{first['model']}" if "cpu family" in first and "model" in first
+                    else None)
     import jaxlib
 
-    info = {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+    info = {"cpu": cpu, "cpu_family_model": family_model, "cores": os.cpu_count(), "python": platform.python_version(),
             "jax": jax.__version__, "jaxlib": getattr(jaxlib, "__version__", "?"),
             "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()]}
     units = precision.cpu_bf16_units()      # what sac.precision="bf16" can run on
