@@ -150,9 +150,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     del schedule_program
 
     # Seeds rows in interleaved rounds too, so per-seed costs are compared at one machine speed.
-    # n runs time a chunk of K / n loop steps, so that every call costs about one 1-seed chunk:
-    # a chunk's cost is proportional to its loop steps (experiments/seeds_chunk_length_ab.py),
-    # and at K each the rows took 17.5 of the full bench's 38 minutes.
+    # n runs time a chunk of K / n loop steps, so that every call costs about one 1-seed chunk
+    # (at K each, the rows took 17.5 of the full bench's 38 minutes). The per-call cost that the
+    # scaling back to K leaves in is ~0.3% of a K / 8 chunk (experiments/seeds_chunk_length_ab.py).
     seed_repeats = min(repeats, 3)
     seed_timers, seed_programs, seed_compile = {1: timers["program"]}, {1: program}, {1: {}}
     for n in seed_counts:
