@@ -34,8 +34,7 @@ import sys
 import tempfile
 import time
 
-from hipjax.bench.render import _commit
-from hipjax.bench.timing import machine_info
+from hipjax.bench.timing import _commit, machine_info
 
 WARMUP, CHUNK = 200, 200
 CHUNK_LINE = re.compile(r"^CHUNK (\d+) loop_steps \[(\d+),(\d+)\] wall_s ([0-9.]+) env_steps_per_s ([0-9.]+)")

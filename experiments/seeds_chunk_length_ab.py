@@ -38,8 +38,7 @@ import numpy as np
 import hipjax
 from hipjax import trainer
 from hipjax.bench.measure import bench_config, program_timer
-from hipjax.bench.render import _commit
-from hipjax.bench.timing import interleaved, machine_info, median
+from hipjax.bench.timing import _commit, interleaved, machine_info, median
 from hipjax.program import Program
 
 

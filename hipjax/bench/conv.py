@@ -21,9 +21,8 @@ import jax.numpy as jnp
 
 from hipjax import conv, networks
 from hipjax.bench.measure import update_batch_shape
-from hipjax.bench.render import _commit
 from hipjax.bench.report import _command
-from hipjax.bench.timing import interleaved, machine_info, median, timer
+from hipjax.bench.timing import _commit, interleaved, machine_info, median, timer
 
 
 def conv_rows(config, *, repeats: int = 3, log: Callable[[str], None] = print, out_dir: str | None = None) -> dict:

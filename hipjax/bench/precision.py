@@ -29,9 +29,8 @@ import jax.numpy as jnp
 
 from hipjax import config as config_lib
 from hipjax.bench.measure import bench_config, program_timer, update_batch_shape, update_timer
-from hipjax.bench.render import _commit
 from hipjax.bench.report import _command, _jsonable
-from hipjax.bench.timing import interleaved, machine_info, median, timer
+from hipjax.bench.timing import _commit, interleaved, machine_info, median, timer
 from hipjax.precision import input_gradient, materialised_transpose
 from hipjax.program import Program
 

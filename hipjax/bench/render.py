@@ -18,22 +18,13 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import subprocess
 from collections.abc import Callable
 
 import jax
 import numpy as np
 
 from hipjax.bench.report import _command
-from hipjax.bench.timing import interleaved, machine_info, median, timer
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+from hipjax.bench.timing import _commit, interleaved, machine_info, median, timer
 
 
 def _steps_timer(family, k: int, key):

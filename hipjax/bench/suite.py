@@ -46,6 +46,11 @@ def runs_steps(k: int, runs: int) -> int:
     return max(min(k, 2), k // runs)
 
 
+def runs_config(cfg: Config, runs: int) -> Config:
+    """The bench config of a row that trains `runs` runs at once (its seeds or sweep set apart)."""
+    return bench_config(cfg, runs_steps(cfg.chunk_steps, runs))
+
+
 def per_k(rates: dict, samples: list[float], k: int) -> dict:
     """A row's rates with its seconds per run, best and median, scaled from its own chunk to K
     loop steps."""
@@ -158,14 +163,14 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     for n in seed_counts:
         if n > 1:
             say(f"  compiling the chunk of {n} seeds ({runs_steps(k, n)} loop steps) ...")
-            seed_programs[n] = Program(dataclasses.replace(bench_config(cfg, runs_steps(k, n)), seeds=n), fam)
+            seed_programs[n] = Program(dataclasses.replace(runs_config(cfg, n), seeds=n), fam)
             seed_timers[n], seed_compile[n] = program_timer(seed_programs[n], k_seeds, with_eval_compile=False)
     # A sweep of as many values as a seeds row (up to 4, to keep the bench's time), one seed each:
     # the same number of runs and loop steps.
     points = max(n for n in seed_counts if n <= 4)
     if sweep_row and points > 1:
         say(f"  compiling the chunk of a {points}-value sweep ({runs_steps(k, points)} loop steps) ...")
-        seed_programs["sweep"] = Program(scale.sweep_config(bench_config(cfg, runs_steps(k, points)), points), fam)
+        seed_programs["sweep"] = Program(scale.sweep_config(runs_config(cfg, points), points), fam)
         seed_timers["sweep"], seed_compile["sweep"] = program_timer(seed_programs["sweep"], k_seeds,
                                                                     with_eval_compile=False)
     phase("seeds_compile")
@@ -185,7 +190,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     devices = {"skipped": "--quick"} if quick else None
     if devices is None:
         say("  devices 1 and 2 on forced host devices (a subprocess) ...")
-        devices = scale.devices_rows(bench_config(cfg, runs_steps(k, 2)), seed_repeats)
+        devices = scale.devices_rows(runs_config(cfg, 2), seed_repeats)
         phase("devices")
 
     # -- derived ----------------------------------------------------------------------------------
