@@ -6,9 +6,10 @@ apart, with a runner that prints `CHUNK k loop_steps [a,b] wall_s S env_steps_pe
 how the one used here was built). Both programs run multi-task state SAC on walker-walk-friction
 (`walker_walk_v0`) at the original's schedule: 4 training envs, one update of 128 samples per
 loop step, actor and target every step, alpha0 = 1, action repeat 2, 200 warm-up loop steps.
-hipjax runs the command of the issue, once per precision, and with `--equal_parameters` once more
-in bf16 with `--sac.encoder none`: the original's state SAC has no encoder φ, so that run trains
-the original's parameter count (24 -> W -> W -> 12 and 2 x (30 -> W -> W -> 1)):
+hipjax runs the command of the issue, once per precision of `--precisions` (f32 and bf16 unless
+told), and with `--equal_parameters` once more in the last of them with `--sac.encoder none`:
+the original's state SAC has no encoder φ, so that run trains the original's parameter count
+(24 -> W -> W -> 12 and 2 x (30 -> W -> W -> 1)):
 
     python -m hipjax train --env walker_walk_v0 --algo sac --update joint --batch_size 32 \
       --sac.hidden W,W --sac.actor_update_period 1 --sac.target_update_period 1 \
@@ -19,7 +20,8 @@ leaving out the first one (the original runs 200 updates at once at the end of w
 it), and the median of the rest. Each round runs every (program, width) once, in a fixed order;
 a ratio is the median of its per-round ratios.
 
-    python experiments/original_side_by_side.py --runner /work/orig/run_original.sh [--rounds 3] [--equal_parameters]
+    python experiments/original_side_by_side.py --runner /work/orig/run_original.sh [--rounds 3] [--precisions f32,bf16]
+        [--equal_parameters]
 """
 
 from __future__ import annotations
@@ -75,11 +77,16 @@ def main() -> None:
     ap.add_argument("--widths", default="1024,256")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=1200)
+    ap.add_argument("--precisions", default="f32,bf16",
+                    help="hipjax's --sac.precision values, one program each (f32 alone on a CPU without bf16 units)")
     ap.add_argument("--equal_parameters", action="store_true",
-                    help="also run hipjax in bf16 without φ (--sac.encoder none), the original's parameter count")
+                    help="also run hipjax without φ (--sac.encoder none), the original's parameter count, in the "
+                         "last of --precisions")
     args = ap.parse_args()
     widths = [int(w) for w in args.widths.split(",")]
-    programs = ["original", "hipjax f32", "hipjax bf16"] + (["hipjax bf16 no-φ"] if args.equal_parameters else [])
+    precisions = args.precisions.split(",")
+    programs = (["original"] + [f"hipjax {p}" for p in precisions]
+                + ([f"hipjax {precisions[-1]} no-φ"] if args.equal_parameters else []))
     medians = {(p, w): [] for p in programs for w in widths}
     torch_line = ""
     print(f"# {' '.join(sys.argv)}\n# commit {_commit()}, {time.strftime('%Y-%m-%d %H:%M %Z')}\n"
