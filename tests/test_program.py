@@ -294,74 +294,56 @@ def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tm
     assert int(resumed.state.step) == saved + 20
 
 
-def test_warmup_burst_and_the_protocol_hooks_the_program_runs_through():
-    """The original's schedule: at loop step warmup_steps, warmup_steps updates at once, then one
-    per loop step. A counter beside the real SAC agent counts the updates the program makes; the
-    same wrapped algorithm checks that the program reads the replay through `sample` (given the
-    acting state), and carries `init_acting`'s state through `observe` into `act`."""
-    config = dataclasses.replace(TINY, seeds=1, warmup_burst=True)
-    program = train_lib.build(config)
-    real = program.algo
-    def marked(replay, key, b, acting):
-        chex.assert_shape(acting, (3,))                    # the training members' acting state
-        return real.sample(replay, key, b, acting).replace(reward=jnp.full((3, b), 7.0))
-
-    def update(agent, batch, key, step):
-        inner, metrics = real.update(agent["agent"], batch, key, step)
-        return {"agent": inner, "updates": agent["updates"] + 1,
-                "reward_seen": jnp.maximum(agent["reward_seen"], batch.reward.max())}, metrics
-
-    def act(agent, obs, member, key, deterministic, acting):
-        chex.assert_shape(acting, member.shape)            # the acting state of these members
-        return real.act(agent["agent"], obs, member, key, deterministic)
-
-    program.algo = real._replace(
-        init=lambda key: {"agent": real.init(key), "updates": jnp.zeros((), jnp.int32),
-                          "reward_seen": jnp.zeros(())},
-        act=act,
-        update=update, sample=marked,
-        init_acting=lambda agent, member, key: jnp.zeros(member.shape, jnp.int32),
-        observe=lambda agent, acting, transition: acting + (transition.member >= 0))
-    state, _ = jax.jit(program._train_chunk)(jax.jit(program._init)(jax.random.PRNGKey(0)))
-    # Loop steps 10..19 update: 10 at step 10 (the burst), then one at each of 11..19.
-    assert int(state.seeds.agent["updates"][0]) == TINY.warmup_steps + (TINY.chunk_steps - TINY.warmup_steps - 1)
-    assert float(state.seeds.agent["reward_seen"][0]) == 7.0               # every update read `sample`'s batch
-    np.testing.assert_array_equal(np.asarray(state.seeds.acting), [[TINY.chunk_steps] * 3])   # one per step
-
-
-def test_policy_lag_updates_on_the_replay_before_the_loop_steps_transition():
-    """With policy_lag the update at loop step t samples the replay holding t transitions per
-    member (not t + 1): a spy on `sample` records the fill it read. The number of updates and of
-    stored transitions are the unlagged program's, and so are the compiled chunk's copies of
-    replay-sized arrays (XLA's default copy insertion added one of the buffer every loop step)."""
+def test_warmup_burst_policy_lag_and_the_protocol_hooks_the_program_runs_through():
+    """Two programs, the original's warm-up burst in both, without and with policy_lag (one
+    compile each, where two tests apart took three). A spy beside the real SAC agent counts the
+    updates and records the replay fill each one read (which `sample` writes into the rewards),
+    so every update read `sample`'s batch, given the acting state; `init_acting`'s state is
+    carried through `observe` into `act`.
+    - The burst: at loop step warmup_steps, warmup_steps updates at once, then one per loop step.
+    - policy_lag: the update at loop step t samples the replay holding t transitions per member
+      (not t + 1); the number of updates and of stored transitions are the unlagged program's, and
+      so are the compiled chunk's copies of replay-sized arrays (XLA's default copy insertion
+      added one of the buffer every loop step)."""
     seen, copies = {}, {}
     for lag in (False, True):
-        program = train_lib.build(dataclasses.replace(TINY, seeds=1, policy_lag=lag))
+        program = train_lib.build(dataclasses.replace(TINY, seeds=1, warmup_burst=True, policy_lag=lag))
         real = program.algo
 
         def sample(replay, key, b, acting, real=real):
+            chex.assert_shape(acting, (3,))                # the training members' acting state
             return real.sample(replay, key, b, acting).replace(reward=jnp.full((3, b), replay.size, jnp.float32))
 
         def update(agent, batch, key, step, real=real):
             inner, metrics = real.update(agent["agent"], batch, key, step)
             fill = batch.reward[0, 0].astype(jnp.int32)
-            return {"agent": inner, "first": jnp.minimum(agent["first"], fill),
+            return {"agent": inner, "updates": agent["updates"] + 1, "first": jnp.minimum(agent["first"], fill),
                     "last": jnp.maximum(agent["last"], fill)}, metrics
 
+        def act(agent, obs, member, key, deterministic, acting, real=real):
+            chex.assert_shape(acting, member.shape)        # the acting state of these members
+            return real.act(agent["agent"], obs, member, key, deterministic)
+
         program.algo = real._replace(
-            init=lambda key, real=real: {"agent": real.init(key), "first": jnp.int32(1 << 30),
-                                         "last": jnp.int32(0)},
-            act=lambda agent, *args, real=real: real.act(agent["agent"], *args), update=update, sample=sample)
+            init=lambda key, real=real: {"agent": real.init(key), "updates": jnp.zeros((), jnp.int32),
+                                         "first": jnp.int32(1 << 30), "last": jnp.int32(0)},
+            act=act, update=update, sample=sample,
+            init_acting=lambda agent, member, key: jnp.zeros(member.shape, jnp.int32),
+            observe=lambda agent, acting, transition: acting + (transition.member >= 0))
         state = jax.jit(program._init)(jax.random.PRNGKey(0))
         chunk = jax.jit(program._train_chunk).lower(state).compile(
             compiler_options=program.chunk_compiler_options())
         copies[lag] = sorted(re.findall(rf"= (f32\[3,{TINY.replay_capacity}[\],][^ ]*) copy\(", chunk.as_text()))
         state, summary = chunk(state)
-        seen[lag] = (int(state.seeds.agent["first"][0]), int(state.seeds.agent["last"][0]),
+        agent = state.seeds.agent
+        seen[lag] = (int(agent["updates"][0]), int(agent["first"][0]), int(agent["last"][0]),
                      int(summary["updates"][0]), int(state.seeds.replay.size[0]))
+        np.testing.assert_array_equal(np.asarray(state.seeds.acting), [[TINY.chunk_steps] * 3])   # one per step
     w, k = TINY.warmup_steps, TINY.chunk_steps
-    # Loop steps w..k-1 update; unlagged, step t's update reads the replay after its transition.
-    assert seen == {False: (w + 1, k, k - w, k), True: (w, k - 1, k - w, k)}
+    # Loop steps w..k-1 update: w at step w (the burst), then one at each of w+1..k-1. Unlagged,
+    # step t's updates read the replay after its transition (t + 1 per member); lagged, before it.
+    updates = w + (k - w - 1)
+    assert seen == {False: (updates, w + 1, k, k - w, k), True: (updates, w, k - 1, k - w, k)}
     assert copies[True] == copies[False]
 
 
