@@ -45,6 +45,16 @@ def make_mesh(config, runs: int) -> Mesh | None:
     return Mesh(np.array(jax.devices()[:count]), (AXIS,))
 
 
+def over_runs(fn, runs: int):
+    """`fn` of one run, applied to leaves [runs, ...] (this device's runs). One run goes without
+    the vmap, its axis sliced off and put back: under a size-1 vmap XLA's CPU backend keeps every
+    product a batched dot_general, measured slower than the plain one, and tracing batches the
+    whole traced function once more (experiments/results/README.md, Speed, sections 3 and 17)."""
+    if runs > 1:
+        return jax.vmap(fn)
+    return lambda *args: jax.tree.map(lambda x: x[None], fn(*jax.tree.map(lambda x: x[0], args)))
+
+
 def replicated(mesh: Mesh | None, value: np.ndarray) -> jax.Array:
     """A host value every process holds alike, as an input replicated over the mesh."""
     value = np.asarray(value)

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from hipjax import distributed
 from hipjax.config import ConfigError
 from hipjax.optim import gradient_step
 from hipjax.types import Transition
@@ -205,8 +206,9 @@ def evaluate_seed(algo, rollouts: Rollouts, agent, key) -> dict:
 
 
 def evaluate(algo_for, rollouts: Rollouts, state) -> dict:
-    """Every run of a train state, runs vmapped; the keys depend on the loop step only.
+    """Every run of a train state, runs vmapped (one run without the axis); the keys depend on
+    the loop step only.
     `algo_for(hyper)` is the algorithm of a run with its swept values (`Program.algo_for`)."""
     keys = jax.vmap(lambda k: jax.random.fold_in(k, state.step))(state.seeds.key)
-    return jax.vmap(lambda agent, key, hyper: evaluate_seed(algo_for(hyper), rollouts, agent, key))(
-        state.seeds.agent, keys, state.seeds.hyper)
+    one_run = lambda agent, key, hyper: evaluate_seed(algo_for(hyper), rollouts, agent, key)
+    return distributed.over_runs(one_run, keys.shape[0])(state.seeds.agent, keys, state.seeds.hyper)

@@ -157,7 +157,8 @@ class Program:
             first = jax.lax.axis_index(distributed.AXIS) * self.local_runs
             keys, hyper = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, first, self.local_runs),
                                        (keys, hyper))
-        return TrainState(step=jnp.zeros((), jnp.int32), seeds=jax.vmap(self._init_seed)(keys, hyper))
+        seeds = distributed.over_runs(self._init_seed, self.local_runs)(keys, hyper)
+        return TrainState(step=jnp.zeros((), jnp.int32), seeds=seeds)
 
     # -- one loop step of one run -------------------------------------------------------------
     def _updates(self, algo, agent, replay, acting, key, step):
