@@ -16,6 +16,7 @@ import argparse
 import json
 import statistics
 import subprocess
+import sys
 import time
 
 import jax
@@ -83,14 +84,14 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     widths = [int(w) for w in args.widths.split(",")]
-    print(f"# python experiments/torch_xla_products.py --widths {args.widths} --rounds {args.rounds}\n"
+    print(f"# python {' '.join(sys.argv)}\n"
           f"# commit {_commit()}, {time.strftime('%Y-%m-%d %H:%M %Z')}\n# machine {json.dumps(machine_info())}\n"
           f"# GFLOP/s of float32 [{ROWS}, W] products, best of 3 calls of R products; one XLA and one torch "
           "measurement per round and width", flush=True)
     rates = {(lib, w): [] for lib in ("xla", "torch") for w in widths}
     for rnd in range(args.rounds):
         for w in widths:
-            r = max(20, int(4e9 / (2.0 * ROWS * w * w)))           # ~4 GFLOP per call
+            r = max(20, int(4e9 / (2.0 * ROWS * w * w)))           # ~4 GFLOP per call (5.4 at width 1024)
             rates["xla", w].append(xla_rates(w, r))
             done = subprocess.run([args.torch_python, "-c", TORCH_SCRIPT, str(ROWS), str(w), str(r)],
                                   check=True, capture_output=True, text=True)

@@ -47,9 +47,11 @@ def make_mesh(config, runs: int) -> Mesh | None:
 
 def over_runs(fn, runs: int):
     """`fn` of one run, applied to leaves [runs, ...] (this device's runs). One run goes without
-    the vmap, its axis sliced off and put back: under a size-1 vmap XLA's CPU backend keeps every
-    product a batched dot_general, measured slower than the plain one, and tracing batches the
-    whole traced function once more (experiments/results/README.md, Speed, sections 3 and 17)."""
+    the vmap, its axis sliced off and put back. For the init and the evaluation this is trace time:
+    a size-1 vmap batches everything traced under it once more, MJX's step and its scans with it
+    (~0.56x the breadth grid's program traces; the evaluation's runtime was unchanged). The chunk
+    drops the axis for its speed too (`Program._vmaps_seeds`). experiments/results/README.md,
+    Speed, sections 3 and 17."""
     if runs > 1:
         return jax.vmap(fn)
     return lambda *args: jax.tree.map(lambda x: x[None], fn(*jax.tree.map(lambda x: x[0], args)))

@@ -11,9 +11,12 @@ and with a runs axis. The other algorithms differ from their path's by their los
 which their own functions hold; the program code around them is the same
 (experiments/results/README.md, Speed, section 14).
 
-One run's chunk has no runs axis (`Program._vmaps_seeds`). Vmapping over runs is the same code
-for every family, and it costs ~15% more trace time (experiments/results/trace_time_seeds.txt:
-walker_walk_v0's algorithms in 23.9–24.8 s with two runs, 20.4–21.0 s with one)."""
+One run's program has no runs axis: its chunk (`Program._vmaps_seeds`), its init and its
+evaluation (`distributed.over_runs`). Vmapping over runs is the same code for every family. Before
+the init and the evaluation dropped the axis too, two runs cost ~15% more trace time than one
+(experiments/results/trace_time_seeds.txt: walker_walk_v0's algorithms in 23.9–24.8 s with two
+runs, 20.4–21.0 s with one); since, one run's program paths trace in ~0.56x their time
+(trace_time_over_runs.txt)."""
 
 import jax
 import jax.numpy as jnp

@@ -44,7 +44,8 @@ BF16_ONLY = ("x.T @ g, transpose materialised", "g @ w.T, transpose materialised
 
 
 class VmappedOneSeed(Program):
-    """The program with its seed axis always vmapped, one seed included (the old layout)."""
+    """The program's chunk with its seed axis always vmapped, one seed included (the layout before
+    issue 16; only the chunk is timed)."""
 
     def _vmaps_seeds(self) -> bool:
         return True
