@@ -217,6 +217,11 @@ class Family:
         # inlines the calls; the compiled program is the same.
         self._reset_one_traced = jax.jit(self._reset_one)
         self._step_one_traced = jax.jit(self._step_one)
+        # Their batched forms, jitted too (`_vmapped`): batching MJX's jaxpr under a vmap costs
+        # about as much as tracing it, so each batch shape is batched once per family (the
+        # training members' steps of the init, the chunk and its resets, the 8 members' of the
+        # evaluations) rather than at every call.
+        self._batched = {}
 
     # -- building -----------------------------------------------------------------------------
     def _member_spec(self, value: float) -> mujoco.MjSpec:
@@ -334,9 +339,13 @@ class Family:
         return wrappers.auto_reset(state.replace(key=key), fresh, state.terminated | state.truncated)
 
     # -- the batch ----------------------------------------------------------------------------
-    def _vmapped(self, fn, nested: bool, model_axes, batched_args: int = 2):
-        inner = jax.vmap(fn, in_axes=(None,) + (0,) * batched_args) if nested else fn
-        return jax.vmap(inner, in_axes=(model_axes,) + (0,) * batched_args)
+    def _vmapped(self, fn, nested: bool, batched_args: int = 2):
+        """fn over the members' axis (and, nested, each member's envs), jitted once per family."""
+        cache_key = (fn.__name__, nested, batched_args)
+        if cache_key not in self._batched:
+            inner = jax.vmap(fn, in_axes=(None,) + (0,) * batched_args) if nested else fn
+            self._batched[cache_key] = jax.jit(jax.vmap(inner, in_axes=(self.model_axes,) + (0,) * batched_args))
+        return self._batched[cache_key]
 
     def _take(self, index):
         take = lambda leaf, axis: leaf if axis is None else leaf[index]
@@ -356,7 +365,7 @@ class Family:
         shape = members.shape if envs_per_member is None else members.shape + (envs_per_member,)
         keys = jax.random.split(key, math.prod(shape)).reshape(shape + key.shape)
         member = jnp.broadcast_to(members.reshape(members.shape + (1,) * (len(shape) - 1)), shape)
-        return self._vmapped(self._reset_one_traced, envs_per_member is not None, self.model_axes)(model, keys, member)
+        return self._vmapped(self._reset_one_traced, envs_per_member is not None)(model, keys, member)
 
     def step_members(self, model, state: FamilyState, action: jax.Array, *,
                      auto_reset: bool | None = None) -> FamilyState:
@@ -368,7 +377,7 @@ class Family:
                 f"{self.name}: action must have shape {expected} ([members, "
                 f"{'envs_per_member, ' if state.t.ndim > 1 else ''}action_size]), got {tuple(action.shape)}"
             )
-        step = self._vmapped(self._step_one_traced, state.t.ndim > 1, self.model_axes)
+        step = self._vmapped(self._step_one_traced, state.t.ndim > 1)
         stepped = step(model, state, action.astype(jnp.float32))
         if not (self.auto_reset if auto_reset is None else auto_reset):
             return stepped
@@ -387,7 +396,7 @@ class Family:
     def reset_done(self, model, state: FamilyState) -> FamilyState:
         """Envs whose episode ended (terminated or truncated) continue from a fresh reset; the
         transition's reward, flags and `next_obs` are kept so it can still be stored."""
-        reset = self._vmapped(self._reset_if_done_one, state.t.ndim > 1, self.model_axes, batched_args=1)
+        reset = self._vmapped(self._reset_if_done_one, state.t.ndim > 1, batched_args=1)
         return reset(model, state)
 
     def _reset(self, key: jax.Array) -> FamilyState:

@@ -438,7 +438,9 @@ def test_time_limit_truncates_and_resets(cartpole, cartpole_reset):
             # The transition's last observation is kept apart from the new episode's first.
             gap = np.abs(np.asarray(state.next_obs) - np.asarray(state.obs)).max(-1)
             assert np.all(gap > 1e-3)
-            np.testing.assert_array_equal(np.asarray(state.obs), np.asarray(state.env.obs))
+            # The same value, up to rounding: under the suite's compile flags (conftest) XLA
+            # computes it in two fusions, 2e-9 apart; with its defaults they are equal.
+            np.testing.assert_allclose(np.asarray(state.obs), np.asarray(state.env.obs), rtol=1e-6, atol=1e-7)
         else:
             assert not truncated.any(), t
             np.testing.assert_array_equal(np.asarray(state.t), t % 5)

@@ -4,7 +4,8 @@ shapes, dtypes and tree structures without compiling (seconds, not the tens of s
 compile); the numbers are checked by the other tests.
 
 On every family, every algorithm's own functions (init, act, sample, update, observe) are traced
-on that family's shapes, as the training loop and the evaluation call them, and the whole
+on that family's shapes, as the training loop and the evaluation call them (once per process for
+the families that share those shapes: `_parts_signature`), and the whole
 program (training chunk and evaluation) of one algorithm per path the program takes through an
 agent (`PROGRAM_PATHS`). On the first family, the whole program of every algorithm, with one run
 and with a runs axis. The other algorithms differ from their path's by their losses and updates,
@@ -24,6 +25,7 @@ import pytest
 
 import envs
 import hipjax
+from hipjax import algorithms
 from hipjax import replay as replay_lib
 from hipjax.config import ALGOS
 from hipjax.program import Program
@@ -55,9 +57,12 @@ def test_family_resets_steps_and_auto_resets(family):
     # and dtypes: Playground states that hold Python scalars are normalised to arrays.
     action = jnp.zeros((8, family.action_size))
     assert _structure(jax.eval_shape(family.step, state, action)) == _structure(state)
-    model = family.members_model((1, 5))[0]
-    sub = jax.eval_shape(lambda k: family.reset_members(model, k, (1, 5)), jax.random.PRNGKey(1))
-    stepped = jax.eval_shape(lambda s: family.step_members(model, s, action[:2], auto_reset=False), sub)
+    # A subset of members: the training ones, whose shapes the training program's steps reuse
+    # (the family's jitted, batched steps are traced once per shape).
+    train = family.split["train"]
+    model = family.members_model(train)[0]
+    sub = jax.eval_shape(lambda k: family.reset_members(model, k, train), jax.random.PRNGKey(1))
+    stepped = jax.eval_shape(lambda s: family.step_members(model, s, action[:len(train)], auto_reset=False), sub)
     assert _structure(stepped) == _structure(sub)
     assert _structure(jax.eval_shape(lambda s: family.reset_ended(model, s), stepped)) == _structure(sub)
 
@@ -119,9 +124,23 @@ def _trace_algorithm_parts(fam, name):
     assert action.shape == (len(members), fam.action_size), name
 
 
+# The agents' own functions see a family only through algorithms.make's arguments: its EnvSpec
+# (observation spec, action width, episode length), its training members and, in evaluation, its
+# member count; the family's name picks only float weights (hipbmdp's, pearl's, distral's α),
+# constants of the same trace. Families that agree on these (six walkers, two fingers) trace the
+# same functions, so each such signature is traced once per test process.
+_PARTS_TRACED = set()
+
+
+def _parts_signature(fam) -> tuple:
+    return algorithms.EnvSpec.of(fam), tuple(fam.split["train"]), len(fam.members)
+
+
 def test_every_algorithm_traces_on_the_family(family):
-    for name in ALGOS:
-        _trace_algorithm_parts(family, name)
+    if _parts_signature(family) not in _PARTS_TRACED:
+        for name in ALGOS:
+            _trace_algorithm_parts(family, name)
+        _PARTS_TRACED.add(_parts_signature(family))
     _trace_programs(family, 1, PROGRAM_PATHS)
 
 
