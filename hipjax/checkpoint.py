@@ -62,6 +62,17 @@ def saved_config(mgr: ocp.CheckpointManager) -> Config | None:
     return Config.from_dict(mgr.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))["config"])
 
 
+def _restore_target(leaf) -> jax.ShapeDtypeStruct:
+    """A leaf's shape, dtype and placement. An abstract state's leaves (the video's) have no
+    placement: Orbax would restore them onto the devices that saved them and refuse where those
+    are not all here (a two-device run on a one-device machine), so they go to the default device."""
+    target = ocp.utils.to_shape_dtype_struct(leaf)
+    if target.sharding is None:
+        target = jax.ShapeDtypeStruct(target.shape, target.dtype,
+                                      sharding=jax.sharding.SingleDeviceSharding(jax.devices()[0]))
+    return target
+
+
 def restore(mgr: ocp.CheckpointManager, abstract_state, config: Config):
     """The latest checkpoint, after checking it was written by a compatible config."""
     saved = saved_config(mgr)
@@ -83,7 +94,7 @@ def restore(mgr: ocp.CheckpointManager, abstract_state, config: Config):
                + (f"; leaf {first} is {layout[first]} there, {expected[first]} here" if first is not None else ""))
             + "), although its config matches. It was kept as it is; resume it with the hipjax "
               "version that wrote it, or start a new run with another --out.")
-    target = jax.tree.map(ocp.utils.to_shape_dtype_struct, _payload(abstract_state))
+    target = jax.tree.map(_restore_target, _payload(abstract_state))
     restored = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))["state"]
     leaves, treedef = jax.tree.flatten(abstract_state)
     leaves = [restored.get(str(i), leaf) for i, leaf in enumerate(leaves)]

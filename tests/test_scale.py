@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import hipjax
-from hipjax import algorithms, distributed, plot, presets, records, sweep, trainer
+from hipjax import algorithms, checkpoint, distributed, plot, presets, records, sweep, trainer
 from hipjax import config as config_lib
 from hipjax import logging as runlog
 from hipjax.config import ConfigError
@@ -98,8 +98,39 @@ def _batch(algo):
     return algo.random_batch(jax.random.PRNGKey(1), batch) if algo.random_batch else batch
 
 
+DEVICES_SCRIPT = textwrap.dedent("""
+    import os, sys, jax, numpy as np, hipjax
+    from hipjax import config as config_lib, distributed, trainer
+    from hipjax.config import ConfigError
+    sys.path.insert(0, sys.argv[2])
+    from test_scale import TINY, SWEEP
+    assert jax.device_count() == 2
+    cfg = config_lib.replace(TINY, sweep=SWEEP, out=sys.argv[1], devices=2)
+    two = hipjax.train(cfg, progress=False)
+    key, replay = two.state.seeds.key, two.state.seeds.replay.data.obs
+    assert key.sharding.spec == distributed.RUNS and len(key.sharding.device_set) == 2
+    assert {s.data.shape[0] for s in replay.addressable_shards} == {2}
+    assert two.state.step.sharding.is_fully_replicated
+    np.savez(os.path.join(sys.argv[1], "agent.npz"), *jax.tree.leaves(jax.device_get(two.state.seeds.agent)))
+    for devices, values in ((2, "sac.actor_lr=1,2,3"), (3, SWEEP)):
+        try:
+            trainer.build(config_lib.replace(cfg, devices=devices, seeds=1, sweep=values))
+        except ConfigError as err:
+            print("refused", err)
+""")
+
+
+def _forced_host_devices(n: int) -> dict:
+    """A subprocess's environment: the suite's compile flags (conftest's XLA_FLAGS) and n forced
+    CPU devices."""
+    return {**os.environ, "XLA_FLAGS": f"{os.environ['XLA_FLAGS']} --xla_force_host_platform_device_count={n}",
+            "JAX_PLATFORMS": "cpu"}
+
+
 @pytest.mark.slow
-def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_and_resumes(tmp_path):
+def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_two_devices_and_resumes(tmp_path):
+    """One test, so that the two-device run is checked against the one-device run of the same
+    sweep that the sweep's own checks train (a second one-device compile cost ~30 s)."""
     cfg = config_lib.replace(TINY, sweep=SWEEP, out=str(tmp_path / "sweep"))
     program = trainer.build(cfg)
     assert program.runs == 4
@@ -124,6 +155,25 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_and_resumes(tm
     assert "sac.actor_lr=0.001" in result.summary and "sac.actor_lr=0.01" in result.summary
     assert os.path.exists(os.path.join(cfg.out, "curves.png"))
     assert plot.run_labels([str(p) for p in points]) == ["sac actor_lr=0.001", "sac actor_lr=0.01"]
+
+    # Two devices (a subprocess with two forced CPU devices), two runs each, compute what one
+    # device does, and their checkpoint restores onto one device (--devices may change on
+    # --resume) bit for bit.
+    two_dir = tmp_path / "two"
+    out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(two_dir), os.path.dirname(__file__)],
+                         env=_forced_host_devices(2), capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    two_agent = np.load(two_dir / "agent.npz")
+    two_agent = [two_agent[f"arr_{i}"] for i in range(len(two_agent.files))]
+    restored = checkpoint.restore(checkpoint.manager(str(two_dir)), program.abstract_init(jax.random.PRNGKey(0)),
+                                  config_lib.replace(cfg, out=str(two_dir)))
+    assert len(restored.seeds.key.sharding.device_set) == 1
+    assert _max_difference(two_agent, jax.tree.leaves(restored.seeds.agent)) == 0.0
+    assert _max_difference(two_agent, jax.tree.leaves(result.state.seeds.agent)) < 1e-5
+    refusals = [line for line in out.stdout.splitlines() if line.startswith("refused")]
+    assert "3 run(s) (seeds x sweep points) do not divide over 2 devices; use --devices 1" in refusals[0]
+    assert "3 devices asked for, but this run sees 2" in refusals[1]
+
     # A sweep resumes like any run; its point directories gain the new records.
     resumed = hipjax.train(config_lib.replace(cfg, steps=40), resume=True, progress=False, program=program)
     assert distributed.scalar(resumed.state.step) == 40
@@ -132,56 +182,6 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_and_resumes(tm
     need = trainer.memory_check(program, jax.random.PRNGKey(0))["state_bytes"]
     with pytest.raises(ConfigError, match=r"2 run\(s\) per device would fit: lower --seeds or the sweep's values"):
         trainer.memory_check(program, jax.random.PRNGKey(0), available=int(need * 0.7))
-
-
-DEVICES_SCRIPT = textwrap.dedent("""
-    import sys, jax, numpy as np, hipjax
-    from hipjax import checkpoint, config as config_lib, distributed, trainer
-    from hipjax.config import ConfigError
-    sys.path.insert(0, sys.argv[2])
-    from test_scale import TINY, SWEEP, _max_difference
-    assert jax.device_count() == 2
-    cfg = config_lib.replace(TINY, seeds=1, sweep=SWEEP, out=sys.argv[1])
-    two = hipjax.train(config_lib.replace(cfg, devices=2), progress=False)
-    key, replay = two.state.seeds.key, two.state.seeds.replay.data.obs
-    assert key.sharding.spec == distributed.RUNS and len(key.sharding.device_set) == 2
-    assert {s.data.shape[0] for s in replay.addressable_shards} == {1}
-    assert two.state.step.sharding.is_fully_replicated
-    one = trainer.build(config_lib.replace(cfg, devices=1))
-    # The 2-device checkpoint restores onto 1 device (--devices may change on --resume), bit for bit.
-    restored = checkpoint.restore(checkpoint.manager(cfg.out), one.init(jax.random.PRNGKey(cfg.seed)),
-                                  config_lib.replace(cfg, devices=1))
-    assert len(restored.seeds.key.sharding.device_set) == 1
-    print("restored", _max_difference(jax.device_get(two.state.seeds.agent), restored.seeds.agent))
-    state, _ = one.train_chunk(one.init(jax.random.PRNGKey(cfg.seed)))
-    print("difference", _max_difference(jax.device_get(two.state.seeds.agent), state.seeds.agent))
-    for devices, values in ((2, "sac.actor_lr=1,2,3"), (3, SWEEP)):
-        try:
-            trainer.build(config_lib.replace(cfg, devices=devices, sweep=values))
-        except ConfigError as err:
-            print("refused", err)
-""")
-
-
-def _forced_host_devices(n: int) -> dict:
-    """A subprocess's environment: the suite's compile flags (conftest's XLA_FLAGS) and n forced
-    CPU devices."""
-    return {**os.environ, "XLA_FLAGS": f"{os.environ['XLA_FLAGS']} --xla_force_host_platform_device_count={n}",
-            "JAX_PLATFORMS": "cpu"}
-
-
-@pytest.mark.slow
-def test_two_devices_shard_the_runs_and_compute_what_one_device_does(tmp_path):
-    env = _forced_host_devices(2)
-    out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(tmp_path / "run"), os.path.dirname(__file__)],
-                         env=env, capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
-    lines = out.stdout.splitlines()
-    number = lambda name: float(next(line for line in lines if line.startswith(name)).split()[1])
-    assert number("restored") == 0.0 and number("difference") < 1e-5
-    refusals = [line for line in lines if line.startswith("refused")]
-    assert "3 run(s) (seeds x sweep points) do not divide over 2 devices; use --devices 1" in refusals[0]
-    assert "3 devices asked for, but this run sees 2" in refusals[1]
 
 
 TINY_FLAGS = ["--env", "cartpole_swingup_v0", "--env.episode_length", "25", "--env.train_members", "0,2,3",
