@@ -412,11 +412,14 @@ def test_video_draws_each_members_recorded_episode_with_mujoco(program, tmp_path
     frames = np.stack(imageio.mimread(path, memtest=False))
     length = TINY.env.episode_length
     assert frames.shape == (length + 1, 32, 64, 3)
-    restored, state, _ = video._restore_agents(run)
+    # The episodes again, from the checkpoint through the fixture's program (the run's config
+    # but for steps and out: a second build of it cost a trace of its init).
+    state = checkpoint.restore(checkpoint.manager(run), program.init(jax.random.PRNGKey(0)),
+                               dataclasses.replace(TINY, steps=20, out=run))
     agent = jax.tree.map(lambda x: x[0], state.seeds.agent)
-    qpos, _, _ = video.record_episodes(restored, agent, [0, 7], 1, jax.random.PRNGKey(TINY.seed + 1))
+    qpos, _, _ = video.record_episodes(program, agent, [0, 7], 1, jax.random.PRNGKey(TINY.seed + 1))
     for panel, member in ((0, 0), (1, 7)):
-        expected = video._mujoco_frames(restored.family.mj_models[member], qpos[-1:, panel], 32, 0)[0]
+        expected = video._mujoco_frames(program.family.mj_models[member], qpos[-1:, panel], 32, 0)[0]
         got = frames[-1, :, 32 * panel:32 * (panel + 1)]
         below_label = slice(16, None)    # the label covers the top rows
         assert np.abs(got[below_label].astype(int) - expected[below_label]).mean() < 6  # H.264 loss
