@@ -1,10 +1,14 @@
 """How long the breadth test's work takes for one family: every algorithm's init, training chunk
 and evaluation traced with `jax.eval_shape` (tests/test_every_family.py's config), in one process.
 
-    python experiments/trace_time.py [--env walker_run_v1] [--seeds 1 | --grid | --batching]
+    python experiments/trace_time.py [--env walker_run_v1] [--seeds 1 | --grid | --batching | --tests]
 
 Prints the seconds per algorithm and the total. The first algorithm also pays for MJX's traces
 that later programs reuse.
+
+`--tests` instead runs the breadth file's two per-family tests, as the suite runs them, on each
+family of a comma-separated `--env` in turn (one process): the second of two families with the
+same shapes traces no agent functions (`_parts_signature`).
 
 `--grid` instead times the breadth test's per-family work by its parts: every algorithm's own
 functions, then the program paths' whole programs. `--batching` instead traces the family's
@@ -28,7 +32,14 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
 import envs
 from hipjax.config import ALGOS
 from hipjax.program import Program
-from test_every_family import PROGRAM_PATHS, _config, _trace_algorithm_parts, _trace_programs
+from test_every_family import (
+    PROGRAM_PATHS,
+    _config,
+    _trace_algorithm_parts,
+    _trace_programs,
+    test_every_algorithm_traces_on_the_family,
+    test_family_resets_steps_and_auto_resets,
+)
 
 
 def main() -> None:
@@ -37,7 +48,10 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=1, help="runs per program (the grid's 1; 2 traces the runs axis)")
     ap.add_argument("--batching", action="store_true", help="time the reset's batching per vmap context instead")
     ap.add_argument("--grid", action="store_true", help="time the breadth grid's per-family test by its parts instead")
+    ap.add_argument("--tests", action="store_true", help="time the breadth file's two tests per family instead")
     args = ap.parse_args()
+    if args.tests:
+        return tests(args.env.split(","))
     family = envs.make(args.env)
     if args.batching:
         return batching(family)
@@ -68,6 +82,15 @@ def grid(family) -> None:
         t0 = time.perf_counter()
         fn()
         print(f"{label:<30} {time.perf_counter() - t0:.2f} s", flush=True)
+
+
+def tests(names) -> None:
+    for name in names:
+        family = envs.make(name)
+        for test in (test_family_resets_steps_and_auto_resets, test_every_algorithm_traces_on_the_family):
+            t0 = time.perf_counter()
+            test(family)
+            print(f"{name:<16} {test.__name__:<45} {time.perf_counter() - t0:.2f} s", flush=True)
 
 
 def batching(family) -> None:
