@@ -1,5 +1,5 @@
 """Sweeps in one compile, and the runs sharded over devices: a sweep point's runs are the runs a
-separate run at that value makes; two devices compute what one does; the refusals name the
+separate run at that value makes; four devices compute what one does; the refusals name the
 numbers and the fix. Breadth (every algorithm × every sweepable field) is traced, not compiled."""
 
 import json
@@ -104,15 +104,15 @@ DEVICES_SCRIPT = textwrap.dedent("""
     from hipjax.config import ConfigError
     sys.path.insert(0, sys.argv[2])
     from test_scale import TINY, SWEEP
-    assert jax.device_count() == 2
-    cfg = config_lib.replace(TINY, sweep=SWEEP, out=sys.argv[1], devices=2)
-    two = hipjax.train(cfg, progress=False)
-    key, replay = two.state.seeds.key, two.state.seeds.replay.data.obs
-    assert key.sharding.spec == distributed.RUNS and len(key.sharding.device_set) == 2
-    assert {s.data.shape[0] for s in replay.addressable_shards} == {2}
-    assert two.state.step.sharding.is_fully_replicated
-    np.savez(os.path.join(sys.argv[1], "agent.npz"), *jax.tree.leaves(jax.device_get(two.state.seeds.agent)))
-    for devices, values in ((2, "sac.actor_lr=1,2,3"), (3, SWEEP)):
+    assert jax.device_count() == 4
+    cfg = config_lib.replace(TINY, sweep=SWEEP, out=sys.argv[1], devices=4)
+    four = hipjax.train(cfg, progress=False)
+    key, replay = four.state.seeds.key, four.state.seeds.replay.data.obs
+    assert key.sharding.spec == distributed.RUNS and len(key.sharding.device_set) == 4
+    assert {s.data.shape[0] for s in replay.addressable_shards} == {1}
+    assert four.state.step.sharding.is_fully_replicated
+    np.savez(os.path.join(sys.argv[1], "agent.npz"), *jax.tree.leaves(jax.device_get(four.state.seeds.agent)))
+    for devices, values in ((2, "sac.actor_lr=1,2,3"), (5, SWEEP)):
         try:
             trainer.build(config_lib.replace(cfg, devices=devices, seeds=1, sweep=values))
         except ConfigError as err:
@@ -128,8 +128,8 @@ def _forced_host_devices(n: int) -> dict:
 
 
 @pytest.mark.slow
-def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_two_devices_and_resumes(tmp_path):
-    """One test, so that the two-device run is checked against the one-device run of the same
+def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_devices_and_resumes(tmp_path):
+    """One test, so that the four-device run is checked against the one-device run of the same
     sweep that the sweep's own checks train (a second one-device compile cost ~30 s)."""
     cfg = config_lib.replace(TINY, sweep=SWEEP, out=str(tmp_path / "sweep"))
     program = trainer.build(cfg)
@@ -156,23 +156,23 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_tw
     assert os.path.exists(os.path.join(cfg.out, "curves.png"))
     assert plot.run_labels([str(p) for p in points]) == ["sac actor_lr=0.001", "sac actor_lr=0.01"]
 
-    # Two devices (a subprocess with two forced CPU devices), two runs each, compute what one
-    # device does, and their checkpoint restores onto one device (--devices may change on
-    # --resume) bit for bit.
-    two_dir = tmp_path / "two"
-    out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(two_dir), os.path.dirname(__file__)],
-                         env=_forced_host_devices(2), capture_output=True, text=True, timeout=900)
+    # Four devices (a subprocess with four forced CPU devices), one run each, so without the runs
+    # axis, compute what one device does with the four vmapped, and their checkpoint restores
+    # onto one device (--devices may change on --resume) bit for bit.
+    four_dir = tmp_path / "four"
+    out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(four_dir), os.path.dirname(__file__)],
+                         env=_forced_host_devices(4), capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
-    two_agent = np.load(two_dir / "agent.npz")
-    two_agent = [two_agent[f"arr_{i}"] for i in range(len(two_agent.files))]
-    restored = checkpoint.restore(checkpoint.manager(str(two_dir)), program.abstract_init(jax.random.PRNGKey(0)),
-                                  config_lib.replace(cfg, out=str(two_dir)))
+    four_agent = np.load(four_dir / "agent.npz")
+    four_agent = [four_agent[f"arr_{i}"] for i in range(len(four_agent.files))]
+    restored = checkpoint.restore(checkpoint.manager(str(four_dir)), program.abstract_init(jax.random.PRNGKey(0)),
+                                  config_lib.replace(cfg, out=str(four_dir)))
     assert len(restored.seeds.key.sharding.device_set) == 1
-    assert _max_difference(two_agent, jax.tree.leaves(restored.seeds.agent)) == 0.0
-    assert _max_difference(two_agent, jax.tree.leaves(result.state.seeds.agent)) < 1e-5
+    assert _max_difference(four_agent, jax.tree.leaves(restored.seeds.agent)) == 0.0
+    assert _max_difference(four_agent, jax.tree.leaves(result.state.seeds.agent)) < 1e-5
     refusals = [line for line in out.stdout.splitlines() if line.startswith("refused")]
     assert "3 run(s) (seeds x sweep points) do not divide over 2 devices; use --devices 1" in refusals[0]
-    assert "3 devices asked for, but this run sees 2" in refusals[1]
+    assert "5 devices asked for, but this run sees 4" in refusals[1]
 
     # A sweep resumes like any run; its point directories gain the new records.
     resumed = hipjax.train(config_lib.replace(cfg, steps=40), resume=True, progress=False, program=program)
