@@ -156,9 +156,9 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_de
     assert os.path.exists(os.path.join(cfg.out, "curves.png"))
     assert plot.run_labels([str(p) for p in points]) == ["sac actor_lr=0.001", "sac actor_lr=0.01"]
 
-    # Four devices (a subprocess with four forced CPU devices), one run each, so without the runs
-    # axis, compute what one device does with the four vmapped, and their checkpoint restores
-    # onto one device (--devices may change on --resume) bit for bit.
+    # Four devices (a subprocess with four forced CPU devices), one run each and so without the
+    # runs axis, compute what one device computes with the four runs vmapped; their checkpoint
+    # restores in this one-device process (--devices may change on --resume) bit for bit.
     four_dir = tmp_path / "four"
     out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT, str(four_dir), os.path.dirname(__file__)],
                          env=_forced_host_devices(4), capture_output=True, text=True, timeout=900)
