@@ -341,7 +341,7 @@ class Family:
     # -- the batch ----------------------------------------------------------------------------
     def _vmapped(self, fn, nested: bool, batched_args: int = 2):
         """fn over the members' axis (and, nested, each member's envs), jitted once per family."""
-        cache_key = (fn.__name__, nested, batched_args)
+        cache_key = (fn, nested, batched_args)
         if cache_key not in self._batched:
             inner = jax.vmap(fn, in_axes=(None,) + (0,) * batched_args) if nested else fn
             self._batched[cache_key] = jax.jit(jax.vmap(inner, in_axes=(self.model_axes,) + (0,) * batched_args))

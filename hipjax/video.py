@@ -33,7 +33,9 @@ def _members(family, members) -> list[int]:
         raise ConfigError(f"--member: {err}") from err
 
 
-def _restore_agents(run_dir: str):
+def _restore_agents(run_dir: str, program=None):
+    """(program, state, step) of the run's latest checkpoint; `program`, if given, is one built
+    from a config the checkpoint's is compatible with (the run's own is built otherwise)."""
     from hipjax import trainer
 
     if not os.path.isdir(run_dir):
@@ -43,7 +45,10 @@ def _restore_agents(run_dir: str):
                           "--checkpoint_every loop steps and at the end)")
     mgr = checkpoint.manager(run_dir)
     config = checkpoint.saved_config(mgr)
-    program = trainer.build(config)
+    if program is None:
+        program = trainer.build(config)
+    else:
+        config = program.config
     abstract = program.abstract_init(jax.random.PRNGKey(config.seed))
     state = checkpoint.restore(mgr, abstract, config)
     # Zero-size leaves are not stored; they come back as shapes.

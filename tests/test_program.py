@@ -414,8 +414,7 @@ def test_video_draws_each_members_recorded_episode_with_mujoco(program, tmp_path
     assert frames.shape == (length + 1, 32, 64, 3)
     # The episodes again, from the checkpoint through the fixture's program (the run's config
     # but for steps and out: a second build of it cost a trace of its init).
-    state = checkpoint.restore(checkpoint.manager(run), program.init(jax.random.PRNGKey(0)),
-                               dataclasses.replace(TINY, steps=20, out=run))
+    _, state, _ = video._restore_agents(run, program=program)
     agent = jax.tree.map(lambda x: x[0], state.seeds.agent)
     qpos, _, _ = video.record_episodes(program, agent, [0, 7], 1, jax.random.PRNGKey(TINY.seed + 1))
     for panel, member in ((0, 0), (1, 7)):
