@@ -13,9 +13,12 @@ import pytest
 import hipjax
 from hipjax import bench, cli
 
+# At Brax's schedule, so that the peer-schedule row is the program's own (one chunk compile fewer,
+# ~15 s); `test_the_peer_schedule_row_changes_what_brax_does_differently` covers the other case.
 TINY = hipjax.Config(
     env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), batch_size=8, replay_capacity=64,
-    warmup_steps=5, eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
+    warmup_steps=5, eval_episodes=1,
+    sac=hipjax.SACConfig(hidden=(16, 16), actor_update_period=1, target_update_period=1, update_order="parallel"))
 ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer",
         "program, peer schedule", "compile", "seeds 1", "seeds 2", "sweep 2", "speed, devices 2 / 1")
 UNMEASURED = ("peer", "speed, devices 2 / 1")     # --no_peer; devices only outside --quick
@@ -62,7 +65,10 @@ def test_every_row_is_measured_and_printed(result):
     assert len(rows["sweep"]["over_seeds"]) == len(rows["seeds"][1]["seconds"])
     assert len(rows["program"]["seconds"]) == record["repeats"] == 2
     assert rows["program_peer_schedule"]["updates_per_s"] > 0
-    assert rows["program_peer_schedule"]["changes"]["sac.update_order"] == "parallel"   # Brax's algorithm
+    schedule = rows["program_peer_schedule"]
+    assert schedule["changes"] == {} and schedule["same_program"]
+    assert schedule["seconds"] == rows["program"]["seconds"]
+    assert "its config is at this schedule" in printed
     assert record["loop_steps"] == 20 and record["members"] == 4
 
 
@@ -95,6 +101,17 @@ def test_json_and_markdown_are_written(result):
         assert f"| {name} |" in md
 
 
+def test_the_peer_schedule_row_changes_what_brax_does_differently():
+    from hipjax.bench.suite import PEER_SCHEDULE, peer_schedule_changes
+
+    default = hipjax.Config()
+    changes = peer_schedule_changes(default)
+    assert changes == {"sac.actor_update_period": 1, "sac.target_update_period": 1, "sac.update_order": "parallel"}
+    assert peer_schedule_changes(hipjax.replace(default, **changes)) == {}
+    assert peer_schedule_changes(hipjax.replace(default, **{"sac.update_order": "parallel"})) == {
+        name: v for name, v in PEER_SCHEDULE.items() if name != "sac.update_order"}
+
+
 def test_rows_of_n_runs_time_k_over_n_loop_steps_and_scale_back_to_k():
     from hipjax.bench.suite import per_k, runs_steps
 
@@ -119,18 +136,24 @@ def test_bench_config_makes_every_timed_chunk_all_updates():
 
 def test_update_flops_are_averaged_over_the_actor_schedule(result):
     from hipjax import algorithms
+    from hipjax.bench.measure import schedule_flops
 
+    # At Brax's schedule (the fixture's) every loop step is one and the same update ...
     upd = result[0]["rows"]["update_ceiling"]
-    actor_step, critic_only = upd["flops_by_loop_step"]               # actor and target period 2
+    assert len(upd["flops_by_loop_step"]) == 1 and upd["flops_per_update"] == upd["flops_by_loop_step"][0]
+    # ... and at the paper's (actor and target every 2nd loop step) the two loop steps average.
+    paper = hipjax.replace(TINY, **{"sac.actor_update_period": 2, "sac.target_update_period": 2,
+                                    "sac.update_order": "sequential"})
     members = (1, 2, 5, 6)
-    algo = algorithms.make(TINY, algorithms.EnvSpec((5,), jnp.float32, 1, 500), members)
+    algo = algorithms.make(paper, algorithms.EnvSpec((5,), jnp.float32, 1, 500), members)
     agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
-    batch = bench.random_batch(jax.random.PRNGKey(1), (4, TINY.batch_size), jax.ShapeDtypeStruct((5,), jnp.float32),
+    batch = bench.random_batch(jax.random.PRNGKey(1), (4, paper.batch_size), jax.ShapeDtypeStruct((5,), jnp.float32),
                                1, members)
+    mean, note, (actor_step, critic_only) = schedule_flops(algo, paper, agent, batch, jax.random.PRNGKey(2))
     traced = bench._flops(jax.jit(algo.update).lower(agent, batch, jax.random.PRNGKey(2), jnp.int32(0)).compile())
     assert critic_only < actor_step <= traced * 1.01
-    assert upd["flops_per_update"] == pytest.approx((actor_step + critic_only) / 2)
-    assert "mean over the 2 loop steps" in upd["flops_note"]
+    assert mean == pytest.approx((actor_step + critic_only) / 2)
+    assert "mean over the 2 loop steps" in note
 
 
 def test_flops_reads_a_dict_or_a_list():

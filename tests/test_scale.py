@@ -112,6 +112,9 @@ DEVICES_SCRIPT = textwrap.dedent("""
     assert {s.data.shape[0] for s in replay.addressable_shards} == {1}
     assert four.state.step.sharding.is_fully_replicated
     np.savez(os.path.join(sys.argv[1], "agent.npz"), *jax.tree.leaves(jax.device_get(four.state.seeds.agent)))
+    def no_family(*args, **kwargs):
+        raise AssertionError("a device layout refusal came after the family's build")
+    trainer.envs.make = no_family        # refused before seconds of MuJoCo compiles
     for devices, values in ((2, "sac.actor_lr=1,2,3"), (5, SWEEP)):
         try:
             trainer.build(config_lib.replace(cfg, devices=devices, seeds=1, sweep=values))

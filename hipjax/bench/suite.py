@@ -40,6 +40,11 @@ TARGETS = {"efficiency": 0.85, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
 PEER_SCHEDULE = {"sac.actor_update_period": 1, "sac.target_update_period": 1, "sac.update_order": "parallel"}
 
 
+def peer_schedule_changes(cfg: Config) -> dict:
+    """The fields (dotted names) that put `cfg` at Brax's SAC schedule, with their values there."""
+    return {name: v for name, v in PEER_SCHEDULE.items() if config_lib.get(cfg, name) != v}
+
+
 def runs_steps(k: int, runs: int) -> int:
     """The chunk of a row that trains `runs` runs at once: K / runs loop steps, and at least 2
     (or K), so that its warm-up (at most half a chunk, `bench_config`) ends inside its first."""
@@ -116,8 +121,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # parameters before the update; the paper's schedule (ours by default) every second loop
     # step, the actor after the critic. The same program at Brax's schedule and order is Brax's
     # algorithm, equal in the FLOPs too, so the peer ratio is reported both ways.
+    # A config already at the peer's schedule is its own peer-schedule row: no second compile.
     schedule_program = None
-    peer_changes = {name: v for name, v in PEER_SCHEDULE.items() if config_lib.get(cfg, name) != v}
+    peer_changes = peer_schedule_changes(cfg)
     if cfg.algo == "sac" and peer_changes:
         schedule_program = Program(config_lib.replace(cfg, **peer_changes), fam)
         timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False)
@@ -150,8 +156,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     upd = {"updates_per_s": k * u / min(samples["update"]), "seconds": samples["update"], **upd_info,
            "kernel_shapes": [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]}
     prog = {**program_rates(program, samples["program"]), **compile_times}
-    peer_schedule = ({**program_rates(schedule_program, samples[programs[1]]), "changes": peer_changes}
-                     if schedule_program else None)
+    schedule_row = programs[-1]         # "program" itself when it is at the peer's schedule
+    peer_schedule = ({**program_rates(schedule_program or program, samples[schedule_row]), "changes": peer_changes,
+                      "same_program": schedule_program is None} if cfg.algo == "sac" else None)
     del schedule_program
 
     # Seeds rows in interleaved rounds too, so per-seed costs are compared at one machine speed.
@@ -210,7 +217,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         return [(k * t / ours) / (n / theirs) for ours, n, theirs in
                 zip(peer_rec["beside_s"][name], peer_rec["agent_steps_per_epoch"], peer_rec["seconds"])]
 
-    peer_pairs, schedule_pairs = paired("program"), (paired(programs[1]) if peer_schedule else [])
+    peer_pairs, schedule_pairs = paired("program"), (paired(schedule_row) if peer_schedule else [])
     peer_ratio = median(peer_pairs) if peer_pairs else None
     schedule_ratio = median(schedule_pairs) if schedule_pairs else None
     record["rows"] = {"simulation_ceiling": sim, "update_ceiling": upd, "matmul_ceiling": mm,
@@ -249,6 +256,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             "program, peer schedule", peer_schedule["env_steps_per_s"], "env-steps/s",
             "train_chunk with actor, temperature and target stepped every update, all from the parameters "
             "before it (sac.update_order=parallel), as Brax's SAC does"
+            + ("; the program row's own chunk: its config is at this schedule" if peer_schedule["same_program"] else "")
             + (f"; program/peer = {schedule_ratio:.2f}, median of {len(schedule_pairs)} epoch pairs "
                f"({_span(schedule_pairs)})" if schedule_ratio else "")))
     table += [
@@ -285,7 +293,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         _target("efficiency >= 0.85", efficiency >= TARGETS["efficiency"], f"{efficiency:.2f}"),
         _target("program >= 1.2 x peer", None if peer_ratio is None else peer_ratio >= TARGETS["peer_ratio"],
                 "peer skipped" if peer_ratio is None else f"{peer_ratio:.2f} x"
-                + (", paper schedule (actor and target every 2nd loop step)" if peer_schedule else "")),
+                + (", paper schedule (actor and target every 2nd loop step)"
+                   if peer_schedule and not peer_schedule["same_program"] else "")),
         *([_target("program >= 1.2 x peer at the peer's schedule",
                    None if schedule_ratio is None else schedule_ratio >= TARGETS["peer_ratio"],
                    "peer skipped" if schedule_ratio is None else f"{schedule_ratio:.2f} x")]
