@@ -31,9 +31,12 @@ from hipjax.config import ALGOS
 from hipjax.program import Program
 from hipjax.types import Transition
 
-# Half the families here, the other half in test_every_family_other_half.py: the suite runs a
-# file per worker (`--dist loadfile`), and this is its longest file.
-FAMILIES = envs.names()[0::2]
+# The walkers in test_every_family_other_half.py, the other families here: the suite runs a file
+# per worker (`--dist loadfile`), and agents' functions are traced once per process for each
+# shape signature (`_parts_signature`). The six walkers share one, the others have three, so this
+# split traces four signatures where alternate names traced six (~12 s each).
+WALKERS = tuple(name for name in envs.names() if name.startswith("walker_"))
+FAMILIES = [name for name in envs.names() if name not in WALKERS]
 CHUNK = 4
 # What the program does differently by agent (`_program_path`): the plain path (sac, deepmdp,
 # distral, the gradient combiners), held-out members' adaptation of θ (hipbmdp and its nobisim

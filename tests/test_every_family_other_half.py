@@ -1,12 +1,12 @@
-"""The breadth tests of test_every_family.py on the other half of the families (a second file, so
-the two halves run on two workers)."""
+"""The breadth tests of test_every_family.py on the walker families (a second file, so the two
+halves run on two workers; the walkers share one shape signature for the agents' traces)."""
 
 import pytest
 
 import envs
-from test_every_family import test_every_algorithm_traces_on_the_family, test_family_resets_steps_and_auto_resets
+from test_every_family import WALKERS, test_every_algorithm_traces_on_the_family, test_family_resets_steps_and_auto_resets
 
-FAMILIES = envs.names()[1::2]
+FAMILIES = list(WALKERS)
 
 __all__ = ["test_every_algorithm_traces_on_the_family", "test_family_resets_steps_and_auto_resets"]
 

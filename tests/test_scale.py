@@ -18,6 +18,7 @@ from hipjax import algorithms, checkpoint, distributed, plot, presets, records, 
 from hipjax import config as config_lib
 from hipjax import logging as runlog
 from hipjax.config import ConfigError
+from hipjax.program import Program
 
 TINY = hipjax.Config(
     env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25, train_members=(0, 2, 3)),
@@ -139,7 +140,7 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_de
     assert program.runs == 4
     result = hipjax.train(cfg, progress=False, program=program)
     # Point 1 (actor_lr 0.01): its two runs are what a separate two-seed run at 0.01 computes.
-    alone = trainer.build(config_lib.replace(TINY, **{"sac.actor_lr": 0.01}))
+    alone = Program(config_lib.replace(TINY, **{"sac.actor_lr": 0.01}), program.family)   # the same family
     state, _ = alone.train_chunk(alone.init(jax.random.PRNGKey(TINY.seed)))
     point = jax.tree.map(lambda x: x[2:4], result.state.seeds.agent)
     assert _max_difference(point, state.seeds.agent) < 1e-5
