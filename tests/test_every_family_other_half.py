@@ -4,7 +4,11 @@ halves run on two workers; the walkers share one shape signature for the agents'
 import pytest
 
 import envs
-from test_every_family import WALKERS, test_every_algorithm_traces_on_the_family, test_family_resets_steps_and_auto_resets
+from test_every_family import (
+    WALKERS,
+    test_every_algorithm_traces_on_the_family,
+    test_family_resets_steps_and_auto_resets,
+)
 
 FAMILIES = list(WALKERS)
 
