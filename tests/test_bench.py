@@ -14,7 +14,8 @@ import hipjax
 from hipjax import bench, cli
 
 # At Brax's schedule, so that the peer-schedule row is the program's own (one chunk compile fewer,
-# ~15 s); `test_the_peer_schedule_row_changes_what_brax_does_differently` covers the other case.
+# 12-21 s: experiments/results/test_suite_time.txt). The other case's second program is checked by
+# `test_the_peer_schedule_row_changes_what_brax_does_differently`, not timed: `make bench` times it.
 TINY = hipjax.Config(
     env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), batch_size=8, replay_capacity=64,
     warmup_steps=5, eval_episodes=1,
@@ -69,6 +70,7 @@ def test_every_row_is_measured_and_printed(result):
     assert schedule["changes"] == {} and schedule["same_program"]
     assert schedule["seconds"] == rows["program"]["seconds"]
     assert "its config is at this schedule" in printed
+    assert record["rows"]["peer_ratio"] == {"program_pairs": [], "peer_schedule_pairs": []}    # --no_peer
     assert record["loop_steps"] == 20 and record["members"] == 4
 
 
@@ -102,7 +104,9 @@ def test_json_and_markdown_are_written(result):
 
 
 def test_the_peer_schedule_row_changes_what_brax_does_differently():
-    from hipjax.bench.suite import PEER_SCHEDULE, peer_schedule_changes
+    import envs
+    from hipjax.bench.suite import PEER_SCHEDULE, peer_schedule_changes, peer_schedule_program
+    from hipjax.program import Program
 
     default = hipjax.Config()
     changes = peer_schedule_changes(default)
@@ -110,6 +114,15 @@ def test_the_peer_schedule_row_changes_what_brax_does_differently():
     assert peer_schedule_changes(hipjax.replace(default, **changes)) == {}
     assert peer_schedule_changes(hipjax.replace(default, **{"sac.update_order": "parallel"})) == {
         name: v for name, v in PEER_SCHEDULE.items() if name != "sac.update_order"}
+    # The row's second program: the paper's schedule changed to Brax's, on the same family; none
+    # at Brax's schedule (the fixture's case) or for another algorithm.
+    fam = envs.make("cartpole_swingup_v0")
+    paper = hipjax.replace(TINY, **{"sac.actor_update_period": 2, "sac.target_update_period": 2,
+                                    "sac.update_order": "sequential"})
+    second = peer_schedule_program(Program(paper, fam))
+    assert second.config == hipjax.replace(paper, **PEER_SCHEDULE) and second.family is fam
+    assert peer_schedule_program(Program(TINY, fam)) is None
+    assert peer_schedule_program(Program(hipjax.replace(paper, algo="hipbmdp"), fam)) is None
 
 
 def test_rows_of_n_runs_time_k_over_n_loop_steps_and_scale_back_to_k():

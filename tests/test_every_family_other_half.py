@@ -1,5 +1,5 @@
-"""The breadth tests of test_every_family.py on the walker families (a second file, so the two
-halves run on two workers; the walkers share one shape signature for the agents' traces)."""
+"""The breadth tests of test_every_family.py on the six walker families (a second file, so that the
+two files run on two workers; the walkers share one shape signature for the agents' traces)."""
 
 import pytest
 

@@ -31,7 +31,8 @@ a rate row reports its best call.
   repeat and episode length; program/peer per pair of a Brax epoch and the chunk right after it.
 - program, peer schedule (SAC): the program with actor, temperature and target stepped on every
   update, as Brax's SAC does, instead of the paper's every second loop step: the same FLOPs as
-  the peer, so program/peer is reported both ways.
+  the peer, so program/peer is reported both ways. A config already at that schedule is timed
+  once: the row is the program row's own chunk (`same_program`).
 - compile: chunk and evaluation compile seconds (`Program.compiled`).
 - seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed per K loop
   steps. Each row times chunks of K / n loop steps, scaled to K, so every call costs about one

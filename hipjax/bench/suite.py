@@ -45,6 +45,21 @@ def peer_schedule_changes(cfg: Config) -> dict:
     return {name: v for name, v in PEER_SCHEDULE.items() if config_lib.get(cfg, name) != v}
 
 
+def peer_schedule_program(program: Program) -> Program | None:
+    """The program of the peer-schedule row on the same family: None for an algorithm other than
+    SAC (Brax's peer is SAC) and for a config already at Brax's schedule, whose row is its own."""
+    changes = peer_schedule_changes(program.config)
+    if program.config.algo != "sac" or not changes:
+        return None
+    return Program(config_lib.replace(program.config, **changes), program.family)
+
+
+def _schedule_text(cfg: Config) -> str:
+    s = cfg.sac
+    return (f"actor every {s.actor_update_period} and target every {s.target_update_period} loop step(s), "
+            f"{s.update_order}")
+
+
 def runs_steps(k: int, runs: int) -> int:
     """The chunk of a row that trains `runs` runs at once: K / runs loop steps, and at least 2
     (or K), so that its warm-up (at most half a chunk, `bench_config`) ends inside its first."""
@@ -122,10 +137,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # step, the actor after the critic. The same program at Brax's schedule and order is Brax's
     # algorithm, equal in the FLOPs too, so the peer ratio is reported both ways.
     # A config already at the peer's schedule is its own peer-schedule row: no second compile.
-    schedule_program = None
-    peer_changes = peer_schedule_changes(cfg)
-    if cfg.algo == "sac" and peer_changes:
-        schedule_program = Program(config_lib.replace(cfg, **peer_changes), fam)
+    schedule_program, peer_changes = peer_schedule_program(program), peer_schedule_changes(cfg)
+    if schedule_program is not None:
         timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False)
     phase("compile")
     say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
@@ -156,7 +169,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     upd = {"updates_per_s": k * u / min(samples["update"]), "seconds": samples["update"], **upd_info,
            "kernel_shapes": [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]}
     prog = {**program_rates(program, samples["program"]), **compile_times}
-    schedule_row = programs[-1]         # "program" itself when it is at the peer's schedule
+    schedule_row = "program" if schedule_program is None else "program, peer schedule"
     peer_schedule = ({**program_rates(schedule_program or program, samples[schedule_row]), "changes": peer_changes,
                       "same_program": schedule_program is None} if cfg.algo == "sac" else None)
     del schedule_program
@@ -225,7 +238,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                       "sweep": sweep_rec, "devices": devices,
                       "efficiency": {"value": efficiency, "per_round": per_round,
                                      "from_best_calls": predicted / min(samples["program"])},
-                      "peer_ratio": {"paper_schedule_pairs": peer_pairs, "peer_schedule_pairs": schedule_pairs},
+                      "peer_ratio": {"program_pairs": peer_pairs, "peer_schedule_pairs": schedule_pairs},
                       "update_gflops": {"achieved": achieved, "over_matmul_ceiling": mm_ratio},
                       "compile": {"chunk_s": prog["compile_chunk_s"], "evaluation_s": prog["compile_eval_s"]}}
 
@@ -293,8 +306,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         _target("efficiency >= 0.85", efficiency >= TARGETS["efficiency"], f"{efficiency:.2f}"),
         _target("program >= 1.2 x peer", None if peer_ratio is None else peer_ratio >= TARGETS["peer_ratio"],
                 "peer skipped" if peer_ratio is None else f"{peer_ratio:.2f} x"
-                + (", paper schedule (actor and target every 2nd loop step)"
-                   if peer_schedule and not peer_schedule["same_program"] else "")),
+                + f", the program at its config's schedule ({_schedule_text(cfg)})"
+                + (", which is the peer's" if peer_schedule and peer_schedule["same_program"] else "")),
         *([_target("program >= 1.2 x peer at the peer's schedule",
                    None if schedule_ratio is None else schedule_ratio >= TARGETS["peer_ratio"],
                    "peer skipped" if schedule_ratio is None else f"{schedule_ratio:.2f} x")]
