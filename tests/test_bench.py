@@ -20,6 +20,8 @@ TINY = hipjax.Config(
     env=hipjax.EnvConfig(name="cartpole_swingup_v0", episode_length=25), batch_size=8, replay_capacity=64,
     warmup_steps=5, eval_episodes=1,
     sac=hipjax.SACConfig(hidden=(16, 16), actor_update_period=1, target_update_period=1, update_order="parallel"))
+# The paper's schedule (the config's defaults) on TINY: actor and target every 2nd loop step.
+PAPER = hipjax.replace(TINY, **{name: hipjax.config.get(hipjax.Config(), name) for name in bench.suite.PEER_SCHEDULE})
 ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer",
         "program, peer schedule", "compile", "seeds 1", "seeds 2", "sweep 2", "speed, devices 2 / 1")
 UNMEASURED = ("peer", "speed, devices 2 / 1")     # --no_peer; devices only outside --quick
@@ -117,12 +119,10 @@ def test_the_peer_schedule_row_changes_what_brax_does_differently():
     # The row's second program: the paper's schedule changed to Brax's, on the same family; none
     # at Brax's schedule (the fixture's case) or for another algorithm.
     fam = envs.make("cartpole_swingup_v0")
-    paper = hipjax.replace(TINY, **{"sac.actor_update_period": 2, "sac.target_update_period": 2,
-                                    "sac.update_order": "sequential"})
-    second = peer_schedule_program(Program(paper, fam))
-    assert second.config == hipjax.replace(paper, **PEER_SCHEDULE) and second.family is fam
+    second = peer_schedule_program(Program(PAPER, fam))
+    assert second.config == hipjax.replace(PAPER, **PEER_SCHEDULE) and second.family is fam
     assert peer_schedule_program(Program(TINY, fam)) is None
-    assert peer_schedule_program(Program(hipjax.replace(paper, algo="hipbmdp"), fam)) is None
+    assert peer_schedule_program(Program(hipjax.replace(PAPER, algo="hipbmdp"), fam)) is None
 
 
 def test_rows_of_n_runs_time_k_over_n_loop_steps_and_scale_back_to_k():
@@ -155,14 +155,12 @@ def test_update_flops_are_averaged_over_the_actor_schedule(result):
     upd = result[0]["rows"]["update_ceiling"]
     assert len(upd["flops_by_loop_step"]) == 1 and upd["flops_per_update"] == upd["flops_by_loop_step"][0]
     # ... and at the paper's (actor and target every 2nd loop step) the two loop steps average.
-    paper = hipjax.replace(TINY, **{"sac.actor_update_period": 2, "sac.target_update_period": 2,
-                                    "sac.update_order": "sequential"})
     members = (1, 2, 5, 6)
-    algo = algorithms.make(paper, algorithms.EnvSpec((5,), jnp.float32, 1, 500), members)
+    algo = algorithms.make(PAPER, algorithms.EnvSpec((5,), jnp.float32, 1, 500), members)
     agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
-    batch = bench.random_batch(jax.random.PRNGKey(1), (4, paper.batch_size), jax.ShapeDtypeStruct((5,), jnp.float32),
+    batch = bench.random_batch(jax.random.PRNGKey(1), (4, PAPER.batch_size), jax.ShapeDtypeStruct((5,), jnp.float32),
                                1, members)
-    mean, note, (actor_step, critic_only) = schedule_flops(algo, paper, agent, batch, jax.random.PRNGKey(2))
+    mean, note, (actor_step, critic_only) = schedule_flops(algo, PAPER, agent, batch, jax.random.PRNGKey(2))
     traced = bench._flops(jax.jit(algo.update).lower(agent, batch, jax.random.PRNGKey(2), jnp.int32(0)).compile())
     assert critic_only < actor_step <= traced * 1.01
     assert mean == pytest.approx((actor_step + critic_only) / 2)

@@ -140,10 +140,11 @@ def _parts_signature(fam) -> tuple:
 
 
 def test_every_algorithm_traces_on_the_family(family):
-    if _parts_signature(family) not in _PARTS_TRACED:
+    signature = _parts_signature(family)
+    if signature not in _PARTS_TRACED:
         for name in ALGOS:
             _trace_algorithm_parts(family, name)
-        _PARTS_TRACED.add(_parts_signature(family))
+        _PARTS_TRACED.add(signature)
     _trace_programs(family, 1, PROGRAM_PATHS)
 
 
