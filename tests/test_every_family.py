@@ -4,13 +4,15 @@ shapes, dtypes and tree structures without compiling (seconds, not the tens of s
 compile); the numbers are checked by the other tests.
 
 On every family, every algorithm's own functions (init, act, sample, update, observe) are traced
-on that family's shapes, as the training loop and the evaluation call them (once per process for
-the families that share those shapes: `_parts_signature`), and the whole
+on that family's shapes, as the training loop and the evaluation call them, and so is the whole
 program (training chunk and evaluation) of one algorithm per path the program takes through an
-agent (`PROGRAM_PATHS`). On the first family, the whole program of every algorithm, with one run
-and with a runs axis. The other algorithms differ from their path's by their losses and updates,
-which their own functions hold; the program code around them is the same
-(experiments/results/README.md, Speed, section 14).
+agent (`PROGRAM_PATHS`). Both are traced once per process for the families that share those
+shapes (`_parts_signature`); every family traces the first path's whole program, which calls the
+family's reset, step and auto-reset as every path does (the evaluation's auto-resetting collect
+is the family's own `step`, traced by the reset-and-step test). On the first family, the whole
+program of every algorithm, with one run and with a runs axis. The other algorithms differ from
+their path's by their losses and updates, which their own functions hold; the program code around
+them is the same (experiments/results/README.md, Speed, section 14).
 
 One run's program has no runs axis: its chunk (`Program._vmaps_seeds`), its init and its
 evaluation (`distributed.over_runs`). Vmapping over runs is the same code for every family. Before
@@ -131,7 +133,10 @@ def _trace_algorithm_parts(fam, name):
 # (observation spec, action width, episode length), its training members and, in evaluation, its
 # member count; the family's name picks only float weights (hipbmdp's, pearl's, distral's α),
 # constants of the same trace. Families that agree on these (six walkers, two fingers) trace the
-# same functions, so each such signature is traced once per test process.
+# same functions, so each such signature is traced once per test process. The program around an
+# agent sees a family through those and the family's own reset and step, which differ by family
+# (which model fields its members vary) but not by path: every family traces them in the first
+# path's program, the other paths once per signature.
 _PARTS_TRACED = set()
 
 
@@ -141,11 +146,12 @@ def _parts_signature(fam) -> tuple:
 
 def test_every_algorithm_traces_on_the_family(family):
     signature = _parts_signature(family)
-    if signature not in _PARTS_TRACED:
+    first = signature not in _PARTS_TRACED
+    if first:
         for name in ALGOS:
             _trace_algorithm_parts(family, name)
         _PARTS_TRACED.add(signature)
-    _trace_programs(family, 1, PROGRAM_PATHS)
+    _trace_programs(family, 1, PROGRAM_PATHS if first else PROGRAM_PATHS[:1])
 
 
 def _hook(fn) -> str | None:

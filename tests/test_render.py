@@ -64,36 +64,41 @@ def test_each_member_is_drawn_with_its_own_geometry(family, name):
     assert pixels["H"][0] > pixels["A"][0] and pixels["H"][1] > pixels["A"][1], pixels
 
 
-def test_pixel_observations_are_rendered_inside_the_jitted_step(family):
-    """uint8 [members, H, W, 3 * stack]; a reset stacks its first frame; a step pushes one new
-    frame, drawn from the physics after the whole action repeat; no host callback in the step."""
-    fam = family("cartpole_swingup_v0", obs="pixels", image_size=16, action_repeat=2)
-    assert fam.obs_spec == jax.ShapeDtypeStruct((16, 16, 9), jnp.uint8)
+def test_pixel_observations_are_rendered_inside_the_jitted_step_and_stick_with_the_state(family):
+    """uint8 [members, H, W, 3 * stack] beside the state; a reset stacks its first frame; a step
+    pushes one new frame, drawn from the physics after the whole action repeat, or, where the
+    observation sticks, the last frame and the last state seen, both; no host callback in the step.
+    One family (pixels+state, sticky, action repeat) for all of it: its step is one compile."""
+    fam = family("cartpole_swingup_v0", obs="pixels+state", image_size=16, action_repeat=2, sticky_p=0.5)
+    assert set(fam.obs_spec) == {"pixels", "state"} and fam.obs_size is None
+    assert fam.obs_spec["pixels"] == jax.ShapeDtypeStruct((16, 16, 9), jnp.uint8)
     state = fam.reset(jax.random.key(0))
-    assert state.obs.shape == (8, 16, 16, 9) and state.obs.dtype == jnp.uint8
-    assert np.array_equal(state.obs[..., :3], state.obs[..., 6:])
+    pixels = state.obs["pixels"]
+    assert pixels.shape == (8, 16, 16, 9) and pixels.dtype == jnp.uint8
+    assert np.array_equal(pixels[..., :3], pixels[..., 6:])
     action = jnp.full((8, fam.action_size), 0.7)
     jaxpr = str(jax.make_jaxpr(fam.step)(state, action))
     assert "callback" not in jaxpr and "pure_callback" not in jaxpr
-    stepped = fam.step(state, action)
-    assert np.array_equal(stepped.obs[..., :6], state.obs[..., 3:])
-    # Member 3's frame drawn alone, outside the step (jitted: eagerly it is ~500 op compiles).
-    newest = jax.jit(lambda env: fam.frame(fam.member_model(3), jax.tree.map(lambda x: x[3], env)))(stepped.env)
-    assert np.array_equal(stepped.obs[3, ..., 6:], newest)
-    for _ in range(10):
-        stepped = fam.step(stepped, action)
-    assert not np.array_equal(stepped.obs[..., 6:], state.obs[..., 6:])  # the cart moved into view
-
-
-def test_sticky_pixels_repeat_the_last_frame_and_pixels_plus_state_carries_both(family):
-    fam = family("cartpole_swingup_v0", obs="pixels+state", image_size=16, sticky_p=1.0)
-    assert set(fam.obs_spec) == {"pixels", "state"} and fam.obs_size is None
-    state = fam.reset(jax.random.key(1))
-    stepped = fam.step(state, jnp.ones((8, fam.action_size)))
-    # With p = 1 every new observation is dropped: the stack shifts in a copy of its last frame.
-    assert np.array_equal(stepped.obs["pixels"][..., 6:], state.obs["pixels"][..., 6:])
-    assert np.array_equal(stepped.obs["state"], state.obs["state"])
-    assert not np.array_equal(stepped.env.obs, state.env.obs)
+    for _ in range(10):       # until the cart is in view and moves by pixels
+        before, state = state, fam.step(state, action)
+    assert not np.array_equal(state.obs["pixels"][..., 6:], pixels[..., 6:])
+    assert np.array_equal(state.obs["pixels"][..., :6], before.obs["pixels"][..., 3:])   # pushed once
+    # Each member's frame drawn alone, on its own unbatched model, outside the step (jitted:
+    # eagerly it is ~500 op compiles).
+    draw = jax.jit(fam.frame)
+    stuck = []
+    for m in range(8):
+        drawn = draw(fam.member_model(m), jax.tree.map(lambda x: x[m], state.env))
+        newest, seen = state.obs["pixels"][m, ..., 6:], state.obs["state"][m]
+        # The physics moved every member (its state changed), whether or not the agent sees it.
+        assert not np.array_equal(state.env.obs[m], before.env.obs[m]), m
+        if np.array_equal(seen, before.obs["state"][m]):                 # stuck: nothing new seen
+            stuck.append(m)
+            assert np.array_equal(newest, before.obs["pixels"][m, ..., 6:]), m
+            assert not np.array_equal(newest, drawn), m                   # so the check can fail
+        else:
+            assert np.array_equal(seen, state.env.obs[m]) and np.array_equal(newest, drawn), m
+    assert 0 < len(stuck) < 8, stuck        # both cases occur at this key (p = 0.5)
 
 
 def test_bad_render_options_are_refused_by_name():
