@@ -22,6 +22,7 @@ from mujoco import mjx
 
 import envs
 from envs import families
+from envs import family as family_lib
 
 # --------------------------------------------------------------------------------------------
 # Building each family once
@@ -305,6 +306,43 @@ def test_members_trajectories_diverge_from_the_same_state(walker):
     gaps = np.abs(final[:, None] - final[None]).max(-1)
     off_diagonal = gaps[~np.eye(8, dtype=bool)]
     assert off_diagonal.min() > 1e-3, gaps
+
+
+def _poisoned(data):
+    """`data` with every field an auto-reset leaves stale (`RECOMPUTED_BY_A_STEP`) made garbage:
+    NaN, -1 or flipped."""
+    def poison(path, x):
+        if not family_lib._is_recomputed(jax.tree_util.keystr(path, simple=True, separator=".")):
+            return x
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            return jnp.full_like(x, jnp.nan)
+        return ~x if x.dtype == jnp.bool_ else jnp.full_like(x, -1)
+    return jax.tree_util.tree_map_with_path(poison, data)
+
+
+@pytest.mark.parametrize("name", ["walker", "cartpole"])
+def test_a_step_reads_none_of_the_fields_an_auto_reset_leaves_stale(request, name):
+    """An auto-reset keeps the ended episode's contacts, constraint rows, forces and accelerations
+    instead of computing the fresh episode's (envs/family.py: RECOMPUTED_BY_A_STEP). With them all
+    NaN or -1, the next steps are the same, bit for bit: on the dmc walker after steps with
+    contacts, and on cartpole across its time limit (episode_length 5), so through an auto-reset."""
+    fam = request.getfixturevalue(name)
+    state = fam.reset(jax.random.key(4))
+    actions = jnp.asarray(np.random.default_rng(4).uniform(-1, 1, (7, 8, fam.action_size)), jnp.float32)
+    for a in actions[:3]:
+        state = fam.step(state, a)
+    clean, dirty = state, state.replace(env=state.env.replace(data=_poisoned(state.env.data)))
+    assert not np.isfinite(np.asarray(dirty.env.data.qacc)).any()
+    for a in actions[3:]:                         # cartpole's episode ends at the second of these
+        clean, dirty = fam.step(clean, a), fam.step(dirty, a)
+        kept = lambda s: (s.obs, s.next_obs, s.reward, s.t, s.truncated, s.env.obs, s.env.reward,
+                          [x for p, x in jax.tree_util.tree_flatten_with_path(s.env.data)[0]
+                           if not family_lib._is_recomputed(jax.tree_util.keystr(p, simple=True, separator="."))])
+        for x, y in zip(jax.tree.leaves(kept(clean)), jax.tree.leaves(kept(dirty)), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert np.isfinite(np.asarray(dirty.env.data.qacc)).all()       # recomputed by the step
+    if name == "cartpole":
+        np.testing.assert_array_equal(np.asarray(clean.t), 2)             # an auto-reset came between
 
 
 def test_batched_step_is_one_compiled_function(cartpole, cartpole_reset):
