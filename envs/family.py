@@ -23,33 +23,34 @@ from mujoco import mjx
 from envs import families, render, wrappers
 from envs import fidelity as fidelity_lib
 
-# mjx.Data's derived fields (by path below `data`; a prefix names a group) that a step recomputes
-# from the simulation state (qpos, qvel, act, ctrl, qacc_warmstart, ...) before it reads them:
-# tendons, transmissions, inertias and the mass matrix, contacts and constraint rows, then the
-# velocity, actuation and acceleration stages and the solver's forces. An auto-reset takes them
-# from the ended episode's last step instead of the fresh reset's forward pass; XLA then drops
-# that pass's collision, constraint and solver work from the reset (~20% of a training chunk's
-# optimised HLO). The state, the sensors and the kinematics the observation and the renderer
-# read are the fresh reset's. tests/test_envs.py poisons these fields and checks that the next
+# mjx.Data's derived fields (by path below `data`; a prefix names a group) that a step does not
+# read from its input: it writes them from the simulation state (qpos, qvel, act, ctrl,
+# qacc_warmstart, ...) before any read (tendons, transmissions, inertias and the mass matrix,
+# contacts and constraint rows, the velocity, actuation and acceleration stages, the solver's
+# forces), or never touches them (qfrc_inverse; qfrc_constraint in a model without constraint
+# rows, where every reset and step leaves it zero). An auto-reset takes them from the ended
+# episode's last step instead of the fresh reset's forward pass, so XLA drops the work only they
+# needed (on cartpole and walker, the reset's collision, constraint rows and solver). The state,
+# the sensors and the kinematics that the observation and the renderer read are the fresh reset's.
+# `_impl.` is MJX's JAX-backend data (`DataJAX`), derived only in this MJX version;
+# tests/test_envs.py pins its field names and poisons all of these fields to check that the next
 # steps are unchanged, bit for bit.
-RECOMPUTED_BY_A_STEP = (
+NOT_READ_BY_A_STEP = (
     "ten_length", "actuator_length", "cdof", "cvel", "cdof_dot", "qfrc_bias", "qfrc_gravcomp", "qfrc_fluid",
     "qfrc_passive", "qfrc_actuator", "actuator_force", "act_dot", "qfrc_smooth", "qacc_smooth", "qacc",
     "qfrc_constraint", "qfrc_inverse", "_impl.",
 )
 
 
-def _is_recomputed(path: str) -> bool:
-    return any(path == field or (field.endswith(".") and path.startswith(field)) for field in RECOMPUTED_BY_A_STEP)
+def not_read_by_a_step(key_path) -> bool:
+    """Whether the mjx.Data leaf at `key_path` (relative to the Data) is in `NOT_READ_BY_A_STEP`."""
+    path = jax.tree_util.keystr(key_path, simple=True, separator=".")
+    return any(path == field or (field.endswith(".") and path.startswith(field)) for field in NOT_READ_BY_A_STEP)
 
 
-def with_recomputed_fields_of(fresh: mjx.Data, stepped: mjx.Data) -> mjx.Data:
-    """`fresh` with the fields a step recomputes (`RECOMPUTED_BY_A_STEP`) taken from `stepped`."""
-    paths = [jax.tree_util.keystr(p, simple=True, separator=".")
-             for p, _ in jax.tree_util.tree_flatten_with_path(fresh)[0]]
-    leaves = [s if _is_recomputed(p) else f
-              for p, f, s in zip(paths, jax.tree.leaves(fresh), jax.tree.leaves(stepped), strict=True)]
-    return jax.tree.unflatten(jax.tree.structure(fresh), leaves)
+def with_unread_fields_of(fresh: mjx.Data, stepped: mjx.Data) -> mjx.Data:
+    """`fresh` with the fields a step does not read (`NOT_READ_BY_A_STEP`) taken from `stepped`."""
+    return jax.tree_util.tree_map_with_path(lambda p, f, s: s if not_read_by_a_step(p) else f, fresh, stepped)
 
 
 # What the agent sees: the task's state vector, camera frames (uint8 [H, W, 3 * frame_stack],
@@ -365,7 +366,7 @@ class Family:
     def _reset_if_done_one(self, model, state: FamilyState):
         key, reset_key = jax.random.split(state.key)
         fresh = self._reset_one_traced(model, reset_key, state.member)
-        fresh = fresh.replace(env=fresh.env.replace(data=with_recomputed_fields_of(fresh.env.data, state.env.data)))
+        fresh = fresh.replace(env=fresh.env.replace(data=with_unread_fields_of(fresh.env.data, state.env.data)))
         return wrappers.auto_reset(state.replace(key=key), fresh, state.terminated | state.truncated)
 
     # -- the batch ----------------------------------------------------------------------------
@@ -426,9 +427,9 @@ class Family:
     def reset_done(self, model, state: FamilyState) -> FamilyState:
         """Envs whose episode ended (terminated or truncated) continue from a fresh reset; the
         transition's reward, flags and `next_obs` are kept so it can still be stored. The fresh
-        episode's derived fields that a step recomputes before reading them
-        (`RECOMPUTED_BY_A_STEP`: contacts, constraint rows, forces, accelerations) hold the ended
-        episode's values until its first step; `reset_members` computes them all."""
+        episode's derived fields that a step does not read (`NOT_READ_BY_A_STEP`: contacts,
+        constraint rows, forces, accelerations) hold the ended episode's values until its first
+        step; `reset_members` computes them all."""
         reset = self._vmapped(self._reset_if_done_one, state.t.ndim > 1, batched_args=1)
         return reset(model, state)
 

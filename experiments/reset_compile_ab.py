@@ -1,6 +1,6 @@
 """The training chunk's compile with two checkouts' envs and hipjax, interleaved: e.g. before and
-after the auto-reset stopped taking the fields a step recomputes (envs/family.py,
-RECOMPUTED_BY_A_STEP).
+after the auto-reset stopped taking the fields a step does not read (envs/family.py,
+NOT_READ_BY_A_STEP).
 
     git worktree add /tmp/old <commit>
     python experiments/reset_compile_ab.py --old /tmp/old [--rounds 2]
@@ -22,12 +22,13 @@ import sys
 
 CHILD = """
 import json, os, sys, time
-if sys.argv[1].startswith("tiny"):
+tiny = sys.argv[1].startswith("tiny")
+if tiny:
     os.environ["XLA_FLAGS"] = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
 import jax
 import envs, hipjax
 from hipjax import trainer
-if sys.argv[1].startswith("tiny"):
+if tiny:
     env = "cartpole_swingup_v0" if sys.argv[1] == "tiny-cartpole" else "walker_run_v1"
     cfg = hipjax.Config(env=hipjax.EnvConfig(name=env, episode_length=25, train_members=(0, 2, 3)),
                         steps=40, chunk_steps=20, eval_every=20, checkpoint_every=20, warmup_steps=10,
@@ -50,8 +51,9 @@ CONFIGS = ("tiny-cartpole", "tiny-walker", "cpu-walker")
 def run(checkout: str, config: str) -> dict:
     env = {**os.environ, "PYTHONPATH": checkout, "JAX_PLATFORMS": "cpu"}
     env.pop("XLA_FLAGS", None)
-    out = subprocess.run([sys.executable, "-c", CHILD, config], env=env, capture_output=True, text=True,
-                         cwd=checkout, check=True)
+    out = subprocess.run([sys.executable, "-c", CHILD, config], env=env, capture_output=True, text=True, cwd=checkout)
+    if out.returncode != 0:
+        raise SystemExit(f"{config} in {checkout} failed:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

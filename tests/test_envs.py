@@ -308,41 +308,70 @@ def test_members_trajectories_diverge_from_the_same_state(walker):
     assert off_diagonal.min() > 1e-3, gaps
 
 
-def _poisoned(data):
-    """`data` with every field an auto-reset leaves stale (`RECOMPUTED_BY_A_STEP`) made garbage:
-    NaN, -1 or flipped."""
-    def poison(path, x):
-        if not family_lib._is_recomputed(jax.tree_util.keystr(path, simple=True, separator=".")):
-            return x
-        if jnp.issubdtype(x.dtype, jnp.floating):
-            return jnp.full_like(x, jnp.nan)
-        return ~x if x.dtype == jnp.bool_ else jnp.full_like(x, -1)
-    return jax.tree_util.tree_map_with_path(poison, data)
+# MuJoCo's simulation state (mjtState's physics state and inputs) as mjx.Data fields, and the
+# sensors: an auto-reset must take every one from the fresh episode.
+_STATE_AND_SENSORS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
+                      "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata", "sensordata")
+# The fields of MJX's JAX-backend data in the pinned version, all derived: NOT_READ_BY_A_STEP takes
+# every one under `_impl.` from the ended episode, so an MJX that adds a field must be checked first.
+_DATA_JAX_FIELDS = {"M", "actuator_moment", "actuator_velocity", "cacc", "cfrc_ext", "cfrc_int", "cinert", "contact",
+                    "crb", "efc_D", "efc_J", "efc_aref", "efc_force", "efc_frictionloss", "efc_margin", "efc_pos",
+                    "efc_type", "ncon", "ne", "nefc", "nf", "nl", "qLD", "qLDiagInv", "solver_niter",
+                    "subtree_angmom", "subtree_linvel", "ten_J", "ten_velocity", "ten_wrapadr", "ten_wrapnum",
+                    "wrap_obj", "wrap_xpos"}
+
+
+def _poisoned(data, value):
+    """`data` with every field that a step does not read (NOT_READ_BY_A_STEP) set to `value`
+    (float fields) or -1 (integer fields)."""
+    poison = lambda x: jnp.full_like(x, value if jnp.issubdtype(x.dtype, jnp.floating) else -1)
+    return jax.tree_util.tree_map_with_path(lambda p, x: poison(x) if family_lib.not_read_by_a_step(p) else x, data)
 
 
 @pytest.mark.parametrize("name", ["walker", "cartpole"])
 def test_a_step_reads_none_of_the_fields_an_auto_reset_leaves_stale(request, name):
     """An auto-reset keeps the ended episode's contacts, constraint rows, forces and accelerations
-    instead of computing the fresh episode's (envs/family.py: RECOMPUTED_BY_A_STEP). With them all
-    NaN or -1, the next steps are the same, bit for bit: on the dmc walker after steps with
-    contacts, and on cartpole across its time limit (episode_length 5), so through an auto-reset."""
+    instead of computing the fresh episode's (envs/family.py: NOT_READ_BY_A_STEP). With them all
+    NaN, or all 1e6, the next steps are the same bit for bit: from a fresh reset, and from three
+    steps into an episode (where the warm start and contacts are live), on the dmc walker and on
+    cartpole, whose second start crosses its time limit (episode_length 5), so an auto-reset,
+    with the fields no step writes still poisoned. Both steps are compiled by this file's other tests."""
     fam = request.getfixturevalue(name)
-    state = fam.reset(jax.random.key(4))
+    start = fam.reset(jax.random.key(4))
+    leaves = jax.tree_util.tree_flatten_with_path(start.env.data)[0]
+    names = {jax.tree_util.keystr(p, simple=True, separator="."): family_lib.not_read_by_a_step(p) for p, _ in leaves}
+    assert set(_STATE_AND_SENSORS) <= set(names) and not any(names[n] for n in _STATE_AND_SENSORS)
+    assert {f.name for f in dataclasses.fields(type(start.env.data._impl))} == _DATA_JAX_FIELDS
     actions = jnp.asarray(np.random.default_rng(4).uniform(-1, 1, (7, 8, fam.action_size)), jnp.float32)
+    mid_episode = start
     for a in actions[:3]:
-        state = fam.step(state, a)
-    clean, dirty = state, state.replace(env=state.env.replace(data=_poisoned(state.env.data)))
-    assert not np.isfinite(np.asarray(dirty.env.data.qacc)).any()
-    for a in actions[3:]:                         # cartpole's episode ends at the second of these
-        clean, dirty = fam.step(clean, a), fam.step(dirty, a)
-        kept = lambda s: (s.obs, s.next_obs, s.reward, s.t, s.truncated, s.env.obs, s.env.reward,
-                          [x for p, x in jax.tree_util.tree_flatten_with_path(s.env.data)[0]
-                           if not family_lib._is_recomputed(jax.tree_util.keystr(p, simple=True, separator="."))])
-        for x, y in zip(jax.tree.leaves(kept(clean)), jax.tree.leaves(kept(dirty)), strict=True):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-        assert np.isfinite(np.asarray(dirty.env.data.qacc)).all()       # recomputed by the step
+        mid_episode = fam.step(mid_episode, a)
+
+    def split(s):
+        """(what a step must reproduce, the unread fields)"""
+        leaves = jax.tree_util.tree_flatten_with_path(s.env.data)[0]
+        read = [x for p, x in leaves if not family_lib.not_read_by_a_step(p)]
+        unread = [x for p, x in leaves if family_lib.not_read_by_a_step(p)]
+        return [s.obs, s.next_obs, s.reward, s.t, s.truncated, s.env.obs, s.env.reward, read], unread
+
+    for first in (start, mid_episode):
+        poisons = (np.nan, 1e6)
+        runs = {None: first, **{v: first.replace(env=first.env.replace(data=_poisoned(first.env.data, v)))
+                                for v in poisons}}
+        assert np.isnan(np.asarray(runs[np.nan].env.data._impl.efc_force)).all()
+        poisoned_unread = {v: split(runs[v])[1] for v in poisons}
+        for a in actions[3:]:
+            runs = {v: fam.step(s, a) for v, s in runs.items()}
+            clean, clean_unread = split(runs[None])
+            for v in poisons:
+                must, unread = split(runs[v])
+                for x, y in zip(jax.tree.leaves(clean), jax.tree.leaves(must), strict=True):
+                    np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+                # An unread field is either written by the step (the clean run's value) or untouched.
+                for c, d, p in zip(clean_unread, unread, poisoned_unread[v], strict=True):
+                    assert np.array_equal(d, c) or np.array_equal(d, p, equal_nan=True)
     if name == "cartpole":
-        np.testing.assert_array_equal(np.asarray(clean.t), 2)             # an auto-reset came between
+        np.testing.assert_array_equal(np.asarray(runs[None].t), 2)       # an auto-reset came between
 
 
 def test_batched_step_is_one_compiled_function(cartpole, cartpole_reset):
