@@ -335,7 +335,7 @@ def test_a_step_reads_none_of_the_fields_an_auto_reset_leaves_stale(request, nam
     NaN, or all 1e6, the next steps are the same bit for bit: from a fresh reset, and from three
     steps into an episode (where the warm start and contacts are live), on the dmc walker and on
     cartpole, whose second start crosses its time limit (episode_length 5), so an auto-reset,
-    with the fields no step writes still poisoned. Both steps are compiled by this file's other tests."""
+    with the fields no step writes still poisoned. It compiles only what the file's other tests need too."""
     fam = request.getfixturevalue(name)
     start = fam.reset(jax.random.key(4))
     leaves = jax.tree_util.tree_flatten_with_path(start.env.data)[0]
