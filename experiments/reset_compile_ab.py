@@ -6,9 +6,10 @@ NOT_READ_BY_A_STEP).
     python experiments/reset_compile_ab.py --old /tmp/old [--rounds 2]
 
 Each (side, config) runs in a fresh subprocess with that checkout first on PYTHONPATH, in the
-order old, new per config and round. The configs: tests/test_program.py's TINY (cartpole, 2
-seeds, width 16, at the suite's compile flags), the same on walker_run_v1, and the cpu preset on
-walker_run_v1 (what `make train` compiles, XLA's defaults and the program's own chunk options).
+order old, new per config and round. The configs: tests/test_program.py's TINY, imported from
+the checkout's tests (cartpole, 2 seeds, width 16, at the suite's compile flags), the same on
+walker_run_v1, and the cpu preset on walker_run_v1 (what `make train` compiles, XLA's defaults
+and the program's own chunk options).
 Prints trace+lower and compile seconds and the optimised HLO's line count.
 """
 
@@ -29,11 +30,10 @@ import jax
 import envs, hipjax
 from hipjax import trainer
 if tiny:
+    sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
+    from test_program import TINY
     env = "cartpole_swingup_v0" if sys.argv[1] == "tiny-cartpole" else "walker_run_v1"
-    cfg = hipjax.Config(env=hipjax.EnvConfig(name=env, episode_length=25, train_members=(0, 2, 3)),
-                        steps=40, chunk_steps=20, eval_every=20, checkpoint_every=20, warmup_steps=10,
-                        batch_size=8, replay_capacity=32, seeds=2, eval_episodes=1,
-                        sac=hipjax.SACConfig(hidden=(16, 16)))
+    cfg = hipjax.replace(TINY, **{"env.name": env})
 else:
     cfg = hipjax.Config.preset("cpu", **{"env.name": "walker_run_v1"})
 program = trainer.build(cfg)

@@ -354,8 +354,8 @@ def test_a_step_reads_none_of_the_fields_an_auto_reset_leaves_stale(request, nam
         unread = [x for p, x in leaves if family_lib.not_read_by_a_step(p)]
         return [s.obs, s.next_obs, s.reward, s.t, s.truncated, s.env.obs, s.env.reward, read], unread
 
+    poisons = (np.nan, 1e6)
     for first in (start, mid_episode):
-        poisons = (np.nan, 1e6)
         runs = {None: first, **{v: first.replace(env=first.env.replace(data=_poisoned(first.env.data, v)))
                                 for v in poisons}}
         assert np.isnan(np.asarray(runs[np.nan].env.data._impl.efc_force)).all()
