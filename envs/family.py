@@ -213,8 +213,8 @@ class Family:
         # On this process's own device: MJX's default, jax.devices()[0], belongs to process 0 in a
         # multi-host run.
         models = [mjx.put_model(m, impl="jax", device=jax.local_devices()[0]) for m in self.mj_models]
-        # ... and so does anything traced outside `_with_model` (obs_size below): the task's own
-        # mjx model must agree with that CPU model (contact counts, e.g. with fidelity="dmc").
+        # The task's own mjx model, for whatever it traces outside `_with_model`, must agree with
+        # that CPU model (contact counts, e.g. with fidelity="dmc").
         self._task._mjx_model = models[0]
         self.model, self.model_axes, self.differing_fields = stack_models(models)
         # Member differences MJX cannot batch: the simulation uses member 0's values for them.
@@ -228,17 +228,7 @@ class Family:
                 "member A's values, so these members simulate alike in MJX (see the family's notes)",
                 stacklevel=3)
         self.action_size = int(self._task.action_size)
-        state_obs = jax.eval_shape(self._task.reset, jax.random.key(0)).obs
-        state_spec = jax.ShapeDtypeStruct((int(np.prod(state_obs.shape)),), state_obs.dtype)
         self.render_spec = None if obs == "state" else self._render_spec()
-        pixel_spec = jax.ShapeDtypeStruct((image_size, image_size, 3 * frame_stack), jnp.uint8)
-        # One member's observation, as shapes and dtypes (what replay storage and encoders follow).
-        self.obs_spec = {"state": state_spec, "pixels": pixel_spec,
-                         "pixels+state": {"pixels": pixel_spec, "state": state_spec}}[obs]
-        # The state vector's length (None for pixels only, so no state-sized layer is built on frames).
-        self.obs_size = state_spec.shape[0] if obs == "state" else None
-        self.n_substeps = int(self._task.n_substeps) * action_repeat
-        self.control_dt = float(self._task.dt) * action_repeat
         self.reset = jax.jit(self._reset)
         self.step = jax.jit(self._step)
         # One env's reset and step as jitted functions: JAX traces each once per input shape and
@@ -252,6 +242,21 @@ class Family:
         # training members' steps of the init, the chunk and its resets, the 8 members' of the
         # evaluations) rather than at every call.
         self._batched = {}
+        # The observation's shape from one member's reset, traced through the jitted function: the
+        # family's first reset reuses this trace (seconds for MJX's forward pass) instead of
+        # tracing the task's reset a second time.
+        first = jax.eval_shape(self._reset_one_traced, self._one_member_abstract(), jax.random.PRNGKey(0),
+                               jnp.int32(0))
+        state_obs = first.env.obs
+        state_spec = jax.ShapeDtypeStruct((int(np.prod(state_obs.shape)),), state_obs.dtype)
+        pixel_spec = jax.ShapeDtypeStruct((image_size, image_size, 3 * frame_stack), jnp.uint8)
+        # One member's observation, as shapes and dtypes (what replay storage and encoders follow).
+        self.obs_spec = {"state": state_spec, "pixels": pixel_spec,
+                         "pixels+state": {"pixels": pixel_spec, "state": state_spec}}[obs]
+        # The state vector's length (None for pixels only, so no state-sized layer is built on frames).
+        self.obs_size = state_spec.shape[0] if obs == "state" else None
+        self.n_substeps = int(self._task.n_substeps) * action_repeat
+        self.control_dt = float(self._task.dt) * action_repeat
 
     # -- building -----------------------------------------------------------------------------
     def _member_spec(self, value: float) -> mujoco.MjSpec:
@@ -378,6 +383,12 @@ class Family:
             self._batched[cache_key] = jax.jit(jax.vmap(inner, in_axes=(self.model_axes,) + (0,) * batched_args))
         return self._batched[cache_key]
 
+    def _one_member_abstract(self) -> mjx.Model:
+        """One member's model as the batched functions' inner calls see it: the batched fields as
+        shapes and dtypes without the members' axis, the shared ones as they are."""
+        strip = lambda leaf, axis: leaf if axis is None else jax.ShapeDtypeStruct(leaf.shape[1:], leaf.dtype)
+        return jax.tree.map(strip, self.model, self.model_axes, is_leaf=lambda x: x is None)
+
     def _take(self, index):
         take = lambda leaf, axis: leaf if axis is None else leaf[index]
         return jax.tree.map(take, self.model, self.model_axes, is_leaf=lambda x: x is None)
@@ -390,13 +401,23 @@ class Family:
         """One member's model, unbatched (as `put_model` of its MjModel, with member A's static fields)."""
         return self._take(self.member_index(member))
 
-    def reset_members(self, model, key: jax.Array, members, envs_per_member: int | None = None) -> FamilyState:
-        """Resets the given members (ids, in the order of `model`'s leading axis)."""
+    def reset_members(self, model, key: jax.Array, members, envs_per_member: int | None = None, *,
+                      derived: bool = True) -> FamilyState:
+        """Resets the given members (ids, in the order of `model`'s leading axis).
+
+        derived=False: the fields a step does not read (`NOT_READ_BY_A_STEP`: contacts,
+        constraint rows, forces, accelerations) are zeros until the first step, and a jitted
+        caller's XLA leaves out their computation (the collision and constraint solve). For a state
+        that is stepped before anything reads it, such as the training program's first."""
         members = jnp.asarray(members, jnp.int32)
         shape = members.shape if envs_per_member is None else members.shape + (envs_per_member,)
         keys = jax.random.split(key, math.prod(shape)).reshape(shape + key.shape)
         member = jnp.broadcast_to(members.reshape(members.shape + (1,) * (len(shape) - 1)), shape)
-        return self._vmapped(self._reset_one_traced, envs_per_member is not None)(model, keys, member)
+        state = self._vmapped(self._reset_one_traced, envs_per_member is not None)(model, keys, member)
+        if derived:
+            return state
+        data = with_unread_fields_of(state.env.data, jax.tree.map(jnp.zeros_like, state.env.data))
+        return state.replace(env=state.env.replace(data=data))
 
     def step_members(self, model, state: FamilyState, action: jax.Array, *,
                      auto_reset: bool | None = None) -> FamilyState:
@@ -429,7 +450,7 @@ class Family:
         transition's reward, flags and `next_obs` are kept so it can still be stored. The fresh
         episode's derived fields that a step does not read (`NOT_READ_BY_A_STEP`: contacts,
         constraint rows, forces, accelerations) hold the ended episode's values until its first
-        step; `reset_members` computes them all."""
+        step; `reset_members` computes them all unless `derived=False`."""
         reset = self._vmapped(self._reset_if_done_one, state.t.ndim > 1, batched_args=1)
         return reset(model, state)
 

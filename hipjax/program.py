@@ -136,7 +136,9 @@ class Program:
         cfg, fam, algo = self.config, self.family, self.algo_for(hyper)
         k_env, k_agent, key = jax.random.split(key, 3)
         t = len(self.train_members)
-        env = fam.reset_members(self.train_model, k_env, self.train_members)
+        # The chunk steps this state before anything reads its contacts, forces or accelerations:
+        # without them the init compiles ~40% less code.
+        env = fam.reset_members(self.train_model, k_env, self.train_members, derived=False)
         agent = algo.init(k_agent)
         return SeedState(
             env=env, agent=agent,

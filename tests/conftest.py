@@ -1,3 +1,4 @@
+import inspect
 import os
 import shutil
 import tempfile
@@ -27,7 +28,36 @@ import jax
 import jax.numpy as jnp
 import pytest
 
+import envs
 from hipjax.types import Transition
+
+# One Family per worker for each registered name and set of build options, shared by the tests
+# that build it (directly or through `trainer.build`): a family's build (eight MuJoCo compiles,
+# eight put_models, a trace of the task's reset) and the traces of its jitted reset and step,
+# seconds each, are then paid once per worker rather than once per test. A Family is not changed
+# after its build (its jitted functions cache traces per input shape); the one test that swaps a
+# method in (test_envs.py, to count traces) puts it back.
+# A failed build raises and stores nothing; user-registered names are built anew. Options are
+# keyed with their defaults filled in, so `envs.make(name)` and `trainer.build`'s explicit
+# defaults are one family.
+_BUILT_IN = frozenset(envs.names())
+_FAMILIES: dict = {}
+_build_family = envs.make
+_FAMILY_OPTIONS = inspect.signature(envs.Family)
+
+
+def _shared_family(name: str, **options) -> envs.Family:
+    if name not in _BUILT_IN:
+        return _build_family(name, **options)
+    bound = _FAMILY_OPTIONS.bind(None, **options)
+    bound.apply_defaults()
+    key = (name, tuple((k, v) for k, v in bound.arguments.items() if k != "spec"))
+    if key not in _FAMILIES:
+        _FAMILIES[key] = _build_family(name, **options)
+    return _FAMILIES[key]
+
+
+envs.make = _shared_family
 
 
 def random_batch(key, members, batch: int, obs_size: int, action_size: int) -> Transition:

@@ -323,8 +323,8 @@ _DATA_JAX_FIELDS = {"M", "actuator_moment", "actuator_velocity", "cacc", "cfrc_e
 
 def _poisoned(data, value):
     """`data` with every field that a step does not read (NOT_READ_BY_A_STEP) set to `value`
-    (float fields) or -1 (integer fields)."""
-    poison = lambda x: jnp.full_like(x, value if jnp.issubdtype(x.dtype, jnp.floating) else -1)
+    (float fields) or, where `value` is not 0, -1 (integer fields)."""
+    poison = lambda x: jnp.full_like(x, value if jnp.issubdtype(x.dtype, jnp.floating) or value == 0 else -1)
     return jax.tree_util.tree_map_with_path(lambda p, x: poison(x) if family_lib.not_read_by_a_step(p) else x, data)
 
 
@@ -335,9 +335,19 @@ def test_a_step_reads_none_of_the_fields_an_auto_reset_leaves_stale(request, nam
     NaN, or all 1e6, the next steps are the same bit for bit: from a fresh reset, and from three
     steps into an episode (where the warm start and contacts are live), on the dmc walker and on
     cartpole, whose second start crosses its time limit (episode_length 5), so an auto-reset,
-    with the fields no step writes still poisoned. It compiles only what the file's other tests need too."""
+    with the fields no step writes still poisoned. The zeros of `reset_members(derived=False)`,
+    the training program's first state, are a third poison."""
     fam = request.getfixturevalue(name)
     start = fam.reset(jax.random.key(4))
+    light = jax.jit(lambda k: fam.reset_members(fam.model, k, np.arange(8), derived=False))(jax.random.key(4))
+    # The unread fields are zeros; the rest is the full reset's, to float32 round-off (XLA fuses
+    # the smaller program differently).
+    zeroed = start.replace(env=start.env.replace(data=_poisoned(start.env.data, 0)))
+    as_numbers = lambda x: np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+    for x, y in zip(jax.tree.leaves(light), jax.tree.leaves(zeroed), strict=True):
+        np.testing.assert_allclose(as_numbers(x), as_numbers(y), rtol=1e-6, atol=1e-6)
+    unread = [x for p, x in jax.tree_util.tree_flatten_with_path(light.env.data)[0] if family_lib.not_read_by_a_step(p)]
+    assert unread and not any(np.asarray(x).any() for x in unread)
     leaves = jax.tree_util.tree_flatten_with_path(start.env.data)[0]
     names = {jax.tree_util.keystr(p, simple=True, separator="."): family_lib.not_read_by_a_step(p) for p, _ in leaves}
     assert set(_STATE_AND_SENSORS) <= set(names) and not any(names[n] for n in _STATE_AND_SENSORS)
@@ -354,7 +364,7 @@ def test_a_step_reads_none_of_the_fields_an_auto_reset_leaves_stale(request, nam
         unread = [x for p, x in leaves if family_lib.not_read_by_a_step(p)]
         return [s.obs, s.next_obs, s.reward, s.t, s.truncated, s.env.obs, s.env.reward, read], unread
 
-    poisons = (np.nan, 1e6)
+    poisons = (np.nan, 1e6, 0)
     for first in (start, mid_episode):
         runs = {None: first, **{v: first.replace(env=first.env.replace(data=_poisoned(first.env.data, v)))
                                 for v in poisons}}
@@ -583,6 +593,15 @@ def test_user_registered_family():
         assert "body_mass" in fam.differing_fields
         np.testing.assert_allclose(np.asarray(fam.model.body_mass)[:, cart], values, rtol=1e-6)
         assert _differing([_model_arrays(m) for m in fam.mj_models]) == _MASS_EDIT
+        # The build traced one member's reset through the jitted function that the program's
+        # resets batch, so the first reset of the training members (raw keys, as the program's)
+        # does not run the task's reset again.
+        calls = []
+        task_reset = fam._task.reset
+        fam._task.reset = lambda key: calls.append(1) or task_reset(key)
+        train = fam.split["train"]
+        jax.eval_shape(lambda k: fam.reset_members(fam.members_model(train)[0], k, train), jax.random.PRNGKey(0))
+        assert calls == []
     finally:
         families._REGISTRY.pop(name, None)
     assert name not in envs.names()

@@ -277,14 +277,23 @@ def test_unknown_family_lists_the_known_ones():
 def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tmp_path):
     import signal
     import threading
+    import time
 
     run = str(tmp_path / "i")
-    # Far more steps than 2 s can run (the tiny program does ~2000 loop steps/s), so the signal
-    # always lands mid-run.
+    # Far more steps than the test waits for, so the signal always lands mid-run.
     total = 2_000_000
     long = dataclasses.replace(TINY, steps=total, eval_every=total, checkpoint_every=total, out=run)
     hipjax.train(dataclasses.replace(long, steps=20), progress=False, program=program)  # compiled, saved at 20
-    threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
+
+    def signal_once_the_loop_runs():
+        """SIGTERM once the resumed run has written a chunk's record: then the loop, with its handler,
+        is running. (A timer raced the restore: on a loaded machine it killed the process first.)"""
+        path = os.path.join(run, "metrics.jsonl")
+        while open(path).read().count("\n") < 2:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=signal_once_the_loop_runs, daemon=True).start()
     with pytest.raises(KeyboardInterrupt):
         hipjax.train(long, resume=True, progress=False, program=program)
     saved = checkpoint.manager(run).latest_step()
