@@ -33,7 +33,7 @@ from hipjax.types import Transition
 
 # One Family per worker for each registered name and set of build options, shared by the tests
 # that build it (directly or through `trainer.build`): a family's build (eight MuJoCo compiles,
-# eight put_models, a trace of the task's reset) and the traces of its jitted reset and step,
+# eight put_models, a trace of one member's reset) and the traces of its jitted reset and step,
 # seconds each, are then paid once per worker rather than once per test. A Family is not changed
 # after its build (its jitted functions cache traces per input shape); the one test that swaps a
 # method in (test_envs.py, to count traces) puts it back.

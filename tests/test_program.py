@@ -289,7 +289,10 @@ def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tm
         """SIGTERM once the resumed run has written a chunk's record: then the loop, with its handler,
         is running. (A timer raced the restore: on a loaded machine it killed the process first.)"""
         path = os.path.join(run, "metrics.jsonl")
-        while open(path).read().count("\n") < 2:
+        while True:
+            with open(path) as f:
+                if f.read().count("\n") >= 2:
+                    break
             time.sleep(0.05)
         os.kill(os.getpid(), signal.SIGTERM)
 
