@@ -20,7 +20,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs import families, render, wrappers
+from envs import families, render, shared_physics, wrappers
 from envs import fidelity as fidelity_lib
 
 # mjx.Data's derived fields (by path below `data`; a prefix names a group) that a step does not
@@ -303,7 +303,8 @@ class Family:
         old = self._task._mjx_model
         self._task._mjx_model = model
         try:
-            yield self._task
+            with shared_physics.routed():
+                yield self._task
         finally:
             self._task._mjx_model = old
 

@@ -21,6 +21,7 @@ Besides the options, "dmc" also reproduces what dm_control *reports* after a ste
 
 from __future__ import annotations
 
+import jax
 import mujoco
 from mujoco import mjx
 
@@ -79,6 +80,9 @@ def apply(spec: mujoco.MjSpec, task: str, fidelity: str) -> None:
 
 # -- what dm_control reports after a step (fidelity="dmc" only) ---------------------------------
 
+# Jitted once per process, so families with one model structure share its trace (as the task's
+# own step and forward pass, envs/shared_physics.py).
+@jax.jit
 def sync(model: mjx.Model, data: mjx.Data) -> mjx.Data:
     """MJX's equivalent of `mj_step1`: position and velocity stages plus their sensors."""
     data = mjx.fwd_position(model, data)

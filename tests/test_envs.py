@@ -11,6 +11,7 @@ compiled MjModels and the stacked mjx.Model only, which is cheap.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 
 import jax
@@ -21,7 +22,7 @@ import pytest
 from mujoco import mjx
 
 import envs
-from envs import families
+from envs import families, shared_physics
 from envs import family as family_lib
 
 # --------------------------------------------------------------------------------------------
@@ -572,7 +573,17 @@ def test_action_of_the_wrong_shape(cartpole_repeat_sticky, cartpole_reset, shape
 # A user's own family
 # --------------------------------------------------------------------------------------------
 
-def test_user_registered_family():
+def test_user_registered_family(monkeypatch):
+    # MuJoCo's forward pass and step, through the shared jits (envs/shared_physics.py), counted.
+    traced = {"forward": 0, "step": 0}
+
+    def counted(physics, fn, model, data):
+        traced[physics] += 1
+        return fn(model, data)
+
+    for physics in traced:
+        monkeypatch.setitem(shared_physics._SHARED, physics,
+                            jax.jit(functools.partial(counted, physics, getattr(mjx, physics))))
     name = "user_cartpole_cart_mass"
     values = (0.5, 0.7, 0.9, 1.1, 1.3, 1.5, 1.7, 1.9)
 
@@ -602,6 +613,13 @@ def test_user_registered_family():
         train = fam.split["train"]
         jax.eval_shape(lambda k: fam.reset_members(fam.members_model(train)[0], k, train), jax.random.PRNGKey(0))
         assert calls == []
+        # Another family with the same model structure (other values of the same field) traces
+        # neither MuJoCo's forward pass (its build's reset) nor its step again.
+        heavier = envs.Family(dataclasses.replace(spec, name=name + "_heavier", values=tuple(2 * v for v in values)))
+        assert traced == {"forward": 1, "step": 0}
+        for f in (fam, heavier):
+            jax.eval_shape(f.step, jax.eval_shape(f.reset, jax.random.PRNGKey(0)), jnp.zeros((8, 1)))
+        assert traced == {"forward": 1, "step": 1}
     finally:
         families._REGISTRY.pop(name, None)
     assert name not in envs.names()
