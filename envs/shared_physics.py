@@ -13,9 +13,9 @@ that differ in any static field.
 
 XLA inlines the calls. The compiled program is not the same, instruction for instruction, as with
 the physics traced inline: on the 30-step, eight-member scans of experiments/shared_physics_ab.py
-the optimised HLO differs by a few instructions in ~40k, and the results are the same bit for bit
-on three of four families and within float32 round-off on the fourth (experiments/results/
-shared_physics.txt).
+the optimised HLO has 11 to 329 fewer instructions (of 35k to 68k), and the results are the same
+bit for bit on three of four families and within float32 round-off (4.8e-7) on cartpole
+(experiments/results/shared_physics.txt).
 """
 
 from __future__ import annotations
