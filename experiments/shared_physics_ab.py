@@ -21,6 +21,9 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
+
+import numpy as np
 
 CHILD = r"""
 import json, os, re, sys, time
@@ -69,8 +72,6 @@ def _side(root, side, measure, names, tmp):
 
 
 def main() -> None:
-    import numpy as np
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--measure", choices=("trace", "results"), required=True)
     ap.add_argument("--rounds", type=int, default=2)
@@ -90,8 +91,6 @@ def main() -> None:
                     for n, t in times.items()), flush=True)
         return
     names = (args.families or "cartpole_swingup_v0,walker_run_v1,cheetah_run_v0,finger_spin_v1").split(",")
-    import tempfile
-
     with tempfile.TemporaryDirectory() as tmp:
         dirs = {side: os.path.join(tmp, side) for side in ("shared", "inline")}
         counts = {}
