@@ -234,7 +234,8 @@ class Family:
         # One env's reset and step as jitted functions: JAX traces each once per input shape and
         # reuses the jaxpr wherever the family is stepped (the training chunk, its auto-reset, the
         # evaluations), so a program traces MJX's large step a few times instead of many. XLA
-        # inlines the calls; the compiled program is the same.
+        # inlines the calls (a few simplifications may differ from the inline trace's, as measured
+        # for the shared physics jits: envs/shared_physics.py).
         self._reset_one_traced = jax.jit(self._reset_one)
         self._step_one_traced = jax.jit(self._step_one)
         # Their batched forms, jitted too (`_vmapped`): batching MJX's jaxpr under a vmap costs
