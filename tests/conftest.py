@@ -8,10 +8,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # Compiles are most of this suite's time. With LLVM's optimisation level 0 and XLA's older
 # elemental emitters (instead of its fusion emitters) the tiny cartpole chunk compiled in 5.4 s,
 # against 9.7 s with level 0 alone and 13.7 s with XLA's defaults (experiments/compile_time.py).
-# No test times anything, and every comparison is between programs compiled alike: a test's
-# subprocess extends this process's XLA_FLAGS.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                           + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
+# LLVM's code in one module rather than split for parallel codegen: the two workers already fill
+# both cores, and the tiny chunk, init and evaluation compiled in a median 0.93x the CPU time
+# (experiments/results/test_suite_time.txt). No test times anything, and every comparison is
+# between programs compiled alike: a test's subprocess extends this process's XLA_FLAGS.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+                           " --xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1").strip()
 
 # One XLA compilation cache for the session, both workers and the tests' subprocesses: tests in
 # different files compile the same programs (the tiny cartpole chunk, its evaluation, eager ops).

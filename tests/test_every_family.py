@@ -10,9 +10,11 @@ agent (`PROGRAM_PATHS`). Both are traced once per process for the families that 
 shapes (`_parts_signature`); every family traces the first path's whole program, which calls the
 family's reset, step and auto-reset as every path does (the evaluation's auto-resetting collect
 is the family's own `step`, traced by the reset-and-step test). On the first family, the whole
-program of every algorithm, with one run and with a runs axis. The other algorithms differ from
-their path's by their losses and updates, which their own functions hold; the program code around
-them is the same (experiments/results/README.md, Speed, section 14).
+program of every algorithm with one run, and of every path with a runs axis. The other algorithms
+differ from their path's by their losses and updates, which their own functions hold; the program
+code around them is the same (experiments/results/README.md, Speed, section 14). Under a runs axis
+those functions of every algorithm (init, acting, both ways of acting, update) are traced by
+test_scale.py's sweep breadth, with its hyper-parameters as per-run values.
 
 One run's program has no runs axis: its chunk (`Program._vmaps_seeds`), its init and its
 evaluation (`distributed.over_runs`). Vmapping over runs is the same code for every family. Before
@@ -178,7 +180,11 @@ def test_program_paths_cover_every_algorithms_hooks(family):
 
 
 @pytest.mark.parametrize("family", FAMILIES[:1], indirect=True)
-@pytest.mark.parametrize("seeds", [1, 2])
-def test_every_algorithms_whole_program_traces_on_the_first_family(family, seeds):
+def test_every_algorithms_whole_program_traces_on_the_first_family(family):
     # With one run, PROGRAM_PATHS' programs are traced by the test above.
-    _trace_programs(family, seeds, [a for a in ALGOS if seeds > 1 or a not in PROGRAM_PATHS])
+    _trace_programs(family, 1, [a for a in ALGOS if a not in PROGRAM_PATHS])
+
+
+@pytest.mark.parametrize("family", FAMILIES[:1], indirect=True)
+def test_every_program_path_traces_with_a_runs_axis_on_the_first_family(family):
+    _trace_programs(family, 2, PROGRAM_PATHS)

@@ -70,7 +70,9 @@ def test_a_sweep_is_a_value_major_grid_and_structural_or_bad_values_are_refused(
 @pytest.mark.parametrize("algo", algorithms.ALGOS)
 def test_every_float_hyper_parameter_of_every_algorithm_traces_as_a_per_run_value(algo):
     """Every field `sweep` accepts for an algorithm is read as a number by its init, act and
-    update: traced with all of them as per-run leaves of two runs at once."""
+    update: traced with all of them as per-run leaves of two runs at once. This is also the
+    breadth grid's check that every algorithm's own functions trace under a runs axis
+    (test_every_family.py traces the whole program with one only for each program path)."""
     cfg = presets.preset("cpu", env="cartpole_swingup_v0", algo=algo)
     names = [n for n in sweep.sweepable_fields(("sac", *algorithms.REGISTRY[algo].sections))
              if n not in algorithms.REGISTRY[algo].config]          # a variant's fixed value is refused
@@ -83,12 +85,13 @@ def test_every_float_hyper_parameter_of_every_algorithm_traces_as_a_per_run_valu
         agent = algo_.init(key)
         acting = algo_.init_acting(agent, jnp.arange(4), key)
         action = algo_.act(agent, jnp.zeros((4, 5)), jnp.arange(4), key, False, acting)
-        return action, algo_.update(agent, batch, key, jnp.int32(0))
+        greedy = algo_.act(agent, jnp.zeros((4, 5)), jnp.arange(4), key, True, acting)     # as evaluated
+        return action, greedy, algo_.update(agent, batch, key, jnp.int32(0))
 
     hyper = {n: jax.ShapeDtypeStruct((2,), jnp.float32) for n in names}
-    action, (_, metrics) = jax.eval_shape(jax.vmap(run, in_axes=(0, 0, None)), hyper,
-                                          jax.ShapeDtypeStruct((2, 2), jnp.uint32), batch)
-    assert action.shape == (2, 4, 1) and all(m.shape == (2,) for m in metrics.values())
+    action, greedy, (_, metrics) = jax.eval_shape(jax.vmap(run, in_axes=(0, 0, None)), hyper,
+                                                  jax.ShapeDtypeStruct((2, 2), jnp.uint32), batch)
+    assert action.shape == greedy.shape == (2, 4, 1) and all(m.shape == (2,) for m in metrics.values())
     assert len(names) >= 10
 
 
@@ -139,12 +142,15 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_de
     program = trainer.build(cfg)
     assert program.runs == 4
     result = hipjax.train(cfg, progress=False, program=program)
-    # Point 1 (actor_lr 0.01): its two runs are what a separate two-seed run at 0.01 computes.
-    alone = Program(config_lib.replace(TINY, **{"sac.actor_lr": 0.01}), program.family)   # the same family
+    # Point 0 (actor_lr 0.001): its two runs are what a separate two-seed run at 0.001 computes.
+    # That run is test_program.py's TINY program (`steps` is not in the chunk), so its compile is
+    # a persistent-cache hit where that file ran first.
+    assert TINY.sac.actor_lr == 0.001
+    alone = Program(TINY, program.family)                              # the same family
     state, _ = alone.train_chunk(alone.init(jax.random.PRNGKey(TINY.seed)))
-    point = jax.tree.map(lambda x: x[2:4], result.state.seeds.agent)
+    point = jax.tree.map(lambda x: x[0:2], result.state.seeds.agent)
     assert _max_difference(point, state.seeds.agent) < 1e-5
-    other = jax.tree.map(lambda x: x[0:2], result.state.seeds.agent)
+    other = jax.tree.map(lambda x: x[2:4], result.state.seeds.agent)
     assert _max_difference(other, state.seeds.agent) > 1e-3          # the swept value acts
     # Records grouped by value: each point a run directory of its own two seeds.
     points = [tmp_path / "sweep" / "sweep" / f"sac.actor_lr={v}" for v in ("0.001", "0.01")]
