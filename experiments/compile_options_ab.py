@@ -21,9 +21,9 @@ import time
 os.environ["XLA_FLAGS"] = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 
-import jax  # noqa: E402
+import jax
 
-from hipjax import trainer  # noqa: E402
+from hipjax import trainer
 
 
 def _value(text: str):
