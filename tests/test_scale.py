@@ -25,6 +25,9 @@ TINY = hipjax.Config(
     steps=20, chunk_steps=20, eval_every=20, checkpoint_every=20, warmup_steps=10, batch_size=8,
     replay_capacity=32, seeds=2, eval_episodes=1, sac=hipjax.SACConfig(hidden=(16, 16)))
 SWEEP = "sac.actor_lr=0.001,0.01"
+# The sweep test's config: its own actor_lr is a value no point has, so that a read of the config's
+# value where the run's is due shows in point 0, which is checked against a separate run at 0.001.
+SWEPT = {"sweep": SWEEP, "sac.actor_lr": 0.0005}
 
 
 def _max_difference(a, b) -> float:
@@ -107,9 +110,9 @@ DEVICES_SCRIPT = textwrap.dedent("""
     from hipjax import config as config_lib, distributed, trainer
     from hipjax.config import ConfigError
     sys.path.insert(0, sys.argv[2])
-    from test_scale import TINY, SWEEP
+    from test_scale import TINY, SWEEP, SWEPT
     assert jax.device_count() == 4
-    cfg = config_lib.replace(TINY, sweep=SWEEP, out=sys.argv[1], devices=4)
+    cfg = config_lib.replace(TINY, **SWEPT, out=sys.argv[1], devices=4)
     four = hipjax.train(cfg, progress=False)
     key, replay = four.state.seeds.key, four.state.seeds.replay.data.obs
     assert key.sharding.spec == distributed.RUNS and len(key.sharding.device_set) == 4
@@ -138,14 +141,14 @@ def _forced_host_devices(n: int) -> dict:
 def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_devices_and_resumes(tmp_path):
     """One test, so that the four-device run is checked against the one-device run of the same
     sweep that the sweep's own checks train (a second one-device compile cost ~30 s)."""
-    cfg = config_lib.replace(TINY, sweep=SWEEP, out=str(tmp_path / "sweep"))
+    cfg = config_lib.replace(TINY, **SWEPT, out=str(tmp_path / "sweep"))
     program = trainer.build(cfg)
     assert program.runs == 4
     result = hipjax.train(cfg, progress=False, program=program)
     # Point 0 (actor_lr 0.001): its two runs are what a separate two-seed run at 0.001 computes.
     # That run is test_program.py's TINY program (`steps` is not in the chunk), so its compile is
     # a persistent-cache hit where that file ran first.
-    assert TINY.sac.actor_lr == 0.001
+    assert TINY.sac.actor_lr == 0.001 != cfg.sac.actor_lr
     alone = Program(TINY, program.family)                              # the same family
     state, _ = alone.train_chunk(alone.init(jax.random.PRNGKey(TINY.seed)))
     point = jax.tree.map(lambda x: x[0:2], result.state.seeds.agent)
