@@ -5,8 +5,8 @@
 
 Lowers tests/test_program.py's TINY program (its init, training chunk and evaluation) once, at
 the suite's XLA_FLAGS (tests/conftest.py's, before the option under test), then compiles the
-three again and again, each variant in turn, and prints each round's wall and process CPU
-seconds and the CPU ratio of each variant to the first. Per-compile options
+three again and again, each variant in turn ("base": none of the options), and prints each
+round's wall and process CPU seconds and the CPU ratio of each variant to the base. Per-compile options
 (`Lowered.compile(compiler_options=...)`) let both sides share one process and one machine speed;
 a dump option that no compile reads differs per round, so that none is served from JAX's
 in-memory executable cache. CPU time is what the suite pays: its two workers fill both cores.
@@ -22,18 +22,9 @@ os.environ["XLA_FLAGS"] = "--xla_backend_optimization_level=0 --xla_cpu_use_fusi
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 
 import jax
+from xla_options_ab import parse_variant  # experiments/, the script's folder
 
 from hipjax import trainer
-
-
-def _value(text: str):
-    return {"true": True, "false": False}.get(text.lower(), int(text) if text.lstrip("-").isdigit() else text)
-
-
-def parse_variant(text: str) -> tuple[str, dict]:
-    """'name=option:value,option:value' -> (name, {option: value})."""
-    name, _, options = text.partition("=")
-    return name, dict((k, _value(v)) for k, v in (o.split(":", 1) for o in options.split(",") if o))
 
 
 def _cpu_s() -> float:
@@ -47,7 +38,7 @@ def main():
     parser.add_argument("--variant", action="append", default=None,
                         help="NAME=OPTION:VALUE[,OPTION:VALUE]; default: split1 (parallel codegen off)")
     args = parser.parse_args()
-    variants = dict([("suite", {})] + [parse_variant(v) for v in
+    variants = dict([("base", {})] + [parse_variant(v) for v in
                                        (args.variant or ["split1=xla_cpu_parallel_codegen_split_count:1"])])
     from test_program import TINY
 
