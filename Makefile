@@ -1,4 +1,4 @@
-# hipjax: `make install`, `make test`, `make train ENV=walker_run_v1 [OBS=pixels] [SWEEP="hipbmdp.alpha_psi=0,0.1"]`,
+# hipjax: `make install`, `make test`, `make test-slow`, `make train ENV=walker_run_v1 [OBS=pixels] [SWEEP="hipbmdp.alpha_psi=0,0.1"]`,
 # `make bench ENV=walker_run_v1`
 PYTHON ?= python3.11
 VENV ?= .venv
@@ -15,7 +15,7 @@ export MUJOCO_GL ?= egl
 
 TRAIN_ARGS := --env $(ENV) --algo $(ALGO) $(if $(STEPS),--steps $(STEPS)) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(OUT),--out $(OUT)) $(if $(OBS),--obs $(OBS)) $(if $(SWEEP),--sweep "$(SWEEP)") $(if $(DEVICES),--devices $(DEVICES))
 
-.PHONY: install test train bench lint video render-check
+.PHONY: install test test-slow train bench lint video render-check
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -30,8 +30,13 @@ $(INSTALLED): pyproject.toml | $(PY)
 
 install: $(INSTALLED)
 
+# The default tier; `test-slow` runs the tests marked slow (whole programs compiled end to end),
+# and CI (.ci/run) runs both.
 test: $(INSTALLED)
 	$(PY) -m pytest
+
+test-slow: $(INSTALLED)
+	$(PY) -m pytest -m slow
 
 train: $(INSTALLED)
 	$(PY) -m hipjax train $(TRAIN_ARGS)

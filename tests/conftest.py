@@ -19,7 +19,9 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_opt
 # different files compile the same programs (the tiny cartpole chunk, its evaluation, eager ops).
 # A fresh directory per run, named by the controller (the workers inherit its environment) and
 # removed at its end, so nothing compiled by an older checkout is read back; a user's own
-# JAX_COMPILATION_CACHE_DIR is neither read nor touched.
+# JAX_COMPILATION_CACHE_DIR is neither read nor touched. A caller may name one for several runs of
+# the same checkout (.ci/run: both tiers), and removes it.
+os.environ.setdefault("HIPJAX_TESTS_XLA_CACHE_OWNED", "0" if "HIPJAX_TESTS_XLA_CACHE" in os.environ else "1")
 os.environ.setdefault("HIPJAX_TESTS_XLA_CACHE",
                       os.path.join(tempfile.gettempdir(), f"hipjax-tests-xla-cache-{uuid.uuid4().hex}"))
 os.environ["JAX_COMPILATION_CACHE_DIR"] = os.environ["HIPJAX_TESTS_XLA_CACHE"]
@@ -75,21 +77,57 @@ def random_batch(key, members, batch: int, obs_size: int, action_size: int) -> T
 
 
 # The longest files first, roughly by their measured seconds on the AMD EPYC
-# (experiments/results/test_suite_time.txt), so that the two workers finish together. xdist's
-# default orders files by their number of tests, which left the breadth grid and the bench's
-# fixture (minutes each) for the end. Files not named here follow in their usual order.
-SLOWEST_FIRST = ("test_every_family.py", "test_every_family_other_half.py", "test_program.py", "test_scale.py",
-                 "test_bench.py", "test_render.py", "test_pixels.py", "test_evaluate.py", "test_envs.py",
-                 "test_pearl.py", "test_replay.py")
+# (experiments/results/test_suite_time.txt), so that the two workers finish together: per tier,
+# since the slow tier's tests are few files' longest. xdist's default orders files by their number
+# of tests, which left the breadth grid and the bench's fixture (minutes each) for the end. Files
+# not named here follow in their usual order.
+SLOWEST_FIRST = {
+    "default": ("test_every_family.py", "test_envs.py", "test_pixels.py", "test_program.py",
+                "test_every_family_other_half.py", "test_render.py", "test_sac.py", "test_hipbmdp.py",
+                "test_baselines.py", "test_pearl.py", "test_precision.py", "test_evaluate.py", "test_scale.py"),
+    "slow": ("test_scale.py", "test_bench.py", "test_program.py", "test_pixels.py", "test_evaluate.py",
+             "test_render.py", "test_replay.py"),
+}
 
 
 def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    _deselect_the_slow_tier(config, items)
+    order = SLOWEST_FIRST["slow" if config.option.markexpr == "slow" else "default"]
+    rank = {name: i for i, name in enumerate(order)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))     # stable within a file
 
 
+def _deselect_the_slow_tier(config, items):
+    """`make test` (plain `pytest`) leaves out the tests marked slow: the whole training programs
+    compiled end to end (exact resume, the sweep over devices, the bench's rows), ~40% of the
+    suite's seconds. `make test-slow` (`-m slow`) runs them, and CI (.ci/run) runs both. A `-m`
+    expression decides alone, and a test named by its node id on the command line always runs."""
+    if config.option.markexpr:
+        return
+    named = {arg for arg in config.args if "::" in arg}
+    slow = [item for item in items if item.get_closest_marker("slow") and not _named(item, named)]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if item not in set(slow)]
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_terminal_summary(terminalreporter, config):
+    # Under xdist the workers deselect, so the controller's summary would not count the slow tier.
+    if not config.option.markexpr and not hasattr(config, "workerinput"):
+        terminalreporter.write_line("The tests marked slow were left out (but for any named by node id): "
+                                    "`make test-slow` (pytest -m slow) runs them; CI runs both tiers.")
+
+
+def _named(item, named) -> bool:
+    return any(item.nodeid == arg or item.nodeid.startswith(arg + "[") or arg.endswith(item.nodeid)
+               for arg in named)
+
+
 def pytest_sessionfinish(session):
-    if not hasattr(session.config, "workerinput"):     # the controller, after its workers
+    # The controller, after its workers, removes the cache it named; one named by the caller (CI
+    # shares it between `make test` and `make test-slow`) is the caller's to remove.
+    if not hasattr(session.config, "workerinput") and os.environ["HIPJAX_TESTS_XLA_CACHE_OWNED"] == "1":
         shutil.rmtree(os.environ["HIPJAX_TESTS_XLA_CACHE"], ignore_errors=True)
 
 

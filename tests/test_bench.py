@@ -37,6 +37,7 @@ def result(tmp_path_factory):
     return record, out, "\n".join(lines)
 
 
+@pytest.mark.slow
 def test_every_row_is_measured_and_printed(result):
     record, _, printed = result
     names = [r["name"] for r in record["table"]]
@@ -52,6 +53,9 @@ def test_every_row_is_measured_and_printed(result):
     rows = record["rows"]
     assert rows["update_ceiling"]["batch_shape"] == [4, 8]           # joint: [T, B]
     assert rows["update_ceiling"]["flops_per_update"] > 0
+    # At Brax's schedule (the fixture's) every loop step is one and the same update.
+    upd = rows["update_ceiling"]
+    assert len(upd["flops_by_loop_step"]) == 1 and upd["flops_per_update"] == upd["flops_by_loop_step"][0]
     assert rows["matmul_ceiling"]["rows"] == 32
     assert {(s["in"], s["out"]) for s in rows["matmul_ceiling"]["shapes"]} >= {(16, 16)}
     assert rows["compile"]["chunk_s"] > 0 and rows["compile"]["evaluation_s"] > 0
@@ -76,6 +80,7 @@ def test_every_row_is_measured_and_printed(result):
     assert record["loop_steps"] == 20 and record["members"] == 4
 
 
+@pytest.mark.slow
 def test_targets_are_reported_not_asserted(result):
     record, _, printed = result
     targets = {t["target"]: t["status"] for t in record["targets"]}
@@ -87,6 +92,7 @@ def test_targets_are_reported_not_asserted(result):
     assert "targets:" in printed
 
 
+@pytest.mark.slow
 def test_json_and_markdown_are_written(result):
     record, out, _ = result
     stem = os.path.join(str(out), "cartpole_swingup_v0-sac")
@@ -147,14 +153,12 @@ def test_bench_config_makes_every_timed_chunk_all_updates():
     assert bench.updates_per_loop_step(per_task, 4) == 8 and bench.update_batch_shape(per_task, 4) == (1, 128)
 
 
-def test_update_flops_are_averaged_over_the_actor_schedule(result):
+def test_update_flops_are_averaged_over_the_actor_schedule():
+    """At the paper's schedule (actor and target every 2nd loop step) the two loop steps average;
+    at Brax's, the fixture's, every loop step is one update (test_every_row_is_measured_and_printed)."""
     from hipjax import algorithms
     from hipjax.bench.measure import schedule_flops
 
-    # At Brax's schedule (the fixture's) every loop step is one and the same update ...
-    upd = result[0]["rows"]["update_ceiling"]
-    assert len(upd["flops_by_loop_step"]) == 1 and upd["flops_per_update"] == upd["flops_by_loop_step"][0]
-    # ... and at the paper's (actor and target every 2nd loop step) the two loop steps average.
     members = (1, 2, 5, 6)
     algo = algorithms.make(PAPER, algorithms.EnvSpec((5,), jnp.float32, 1, 500), members)
     agent = jax.jit(algo.init)(jax.random.PRNGKey(0))

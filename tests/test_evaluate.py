@@ -187,6 +187,7 @@ def test_task_encoder_evaluation_refuses_episodes_that_end_inside_the_unroll(epi
         evaluate.check_unroll_window(config, episode_length)
 
 
+@pytest.mark.slow
 def test_program_evaluation_of_hipbmdp_end_to_end():
     """The compiled evaluation of a HiP-BMDP program: the zero-shot θ table it records is the
     agent's, few-shot fitting moves every member's θ, and the model-error curves start at the

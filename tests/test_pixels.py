@@ -121,6 +121,7 @@ def test_pixel_configs_refused_by_name():
     assert sac.encoder_kind(hipjax.SACConfig(), jnp.float32) == "mlp"
 
 
+@pytest.mark.slow
 def test_a_compiled_pixel_chunk_stores_and_rebuilds_what_the_agent_saw():
     """One compiled SAC chunk on 16-pixel frames, episodes of 7 steps (resets inside the chunk):
     the replay rebuilds each member's last next_obs stack exactly, and the losses are finite."""

@@ -69,6 +69,7 @@ def _leaves(state):
     return [np.asarray(x) for x in jax.tree.leaves(jax.device_get(state))]
 
 
+@pytest.mark.slow
 def test_resume_reaches_the_same_state_as_an_uninterrupted_run(program, tmp_path):
     straight = hipjax.train(dataclasses.replace(TINY, out=str(tmp_path / "a")), progress=False, program=program)
     run = str(tmp_path / "b")
@@ -115,6 +116,7 @@ def _size_one_batched_dots(fn, *args) -> int:
     return len(re.findall(pattern, text))
 
 
+@pytest.mark.slow
 def test_one_seed_runs_unbatched_and_follows_the_same_trajectory_as_a_seed_of_the_vmapped_program(program):
     """seeds=1 skips the seed vmap (under a size-1 vmap every product stays a batched dot). Seed
     0 of the 2-seed program, run alone from the same state, must take the same path."""
@@ -306,6 +308,7 @@ def test_sigterm_mid_run_saves_the_newest_state_and_resume_continues(program, tm
     assert int(resumed.state.step) == saved + 20
 
 
+@pytest.mark.slow
 def test_warmup_burst_policy_lag_and_the_protocol_hooks_the_program_runs_through():
     """Two programs, the original's warm-up burst in both, without and with policy_lag (one
     compile each, where two tests apart took three). A spy beside the real SAC agent counts the
@@ -405,6 +408,7 @@ def test_start_up_failures_are_usage_errors_that_leave_no_run_directory(program,
     assert "interrupted while compiling the training chunk: nothing was trained or written" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_video_draws_each_members_recorded_episode_with_mujoco(program, tmp_path):
     """`hipjax video RUN --member A,H`: one panel per member, episode_length + 1 frames, each
     panel MuJoCo's frame of that member's recorded state; bad input is refused by name."""

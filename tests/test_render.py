@@ -64,6 +64,7 @@ def test_each_member_is_drawn_with_its_own_geometry(family, name):
     assert pixels["H"][0] > pixels["A"][0] and pixels["H"][1] > pixels["A"][1], pixels
 
 
+@pytest.mark.slow
 def test_pixel_observations_are_rendered_inside_the_jitted_step_and_stick_with_the_state(family):
     """uint8 [members, H, W, 3 * stack] beside the state; a reset stacks its first frame; a step
     pushes one new frame, drawn from the physics after the whole action repeat, or, where the

@@ -24,6 +24,7 @@ def _all_slots(replay):
     return np.asarray(obs), np.asarray(nxt)
 
 
+@pytest.mark.slow
 def test_stacks_rebuilt_from_a_real_pixel_rollout():
     """Cartpole frames with sticky observations and short episodes, the buffer wrapped twice:
     every slot's rebuilt obs and next_obs equal what the family showed, bit for bit."""
