@@ -105,10 +105,10 @@ def _deselect_the_slow_tier(config, items):
     if config.option.markexpr:
         return
     named = {arg for arg in config.args if "::" in arg}
-    slow = [item for item in items if item.get_closest_marker("slow") and not _named(item, named)]
+    slow = {item for item in items if item.get_closest_marker("slow") and not _named(item, named)}
     if slow:
-        config.hook.pytest_deselected(items=slow)
-        items[:] = [item for item in items if item not in set(slow)]
+        config.hook.pytest_deselected(items=[item for item in items if item in slow])
+        items[:] = [item for item in items if item not in slow]
 
 
 @pytest.hookimpl(trylast=True)
