@@ -120,8 +120,10 @@ def pytest_terminal_summary(terminalreporter, config):
 
 
 def _named(item, named) -> bool:
-    return any(item.nodeid == arg or item.nodeid.startswith(arg + "[") or arg.endswith(item.nodeid)
-               for arg in named)
+    """Whether a command-line node id names the item: from the root, from inside tests/ or as an
+    absolute path, with or without its parameters."""
+    ids = (item.nodeid, item.nodeid.split("[")[0])
+    return any(arg.endswith(i) or i.endswith(arg) for arg in named for i in ids)
 
 
 def pytest_sessionfinish(session):
