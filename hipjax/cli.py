@@ -179,11 +179,11 @@ def main(argv=None) -> int:
                                   "under experiments/results/bench)")
     _add_train_args(bench_p, defaults, preset, resume=False, helps={
         "steps": "loop steps K of the program row's timed call, the bench's chunk (default: the config's chunk_steps; "
-                 "--quick: 500); the rows of n runs time K / n",
-        "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8 (n seeds at K / n loop steps)"})
+                 "--quick: 250); the rows of n > 1 runs time K / 2n",
+        "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8 (n > 1 seeds at K / 2n loop steps)"})
     bench_p.add_argument("--quick", action="store_true",
-                         help="2 repeats, K = 500 loop steps, seeds rows 1 and 2, no sweep or devices rows "
-                              "(~10 minutes on 2 cores)")
+                         help="2 repeats, K = 250 loop steps, seeds rows 1 and 2, no sweep or devices rows, no "
+                              "evaluation compile (under 10 minutes on 2 cores)")
     bench_p.add_argument("--no_peer", action="store_true", help="skip the Brax SAC peer")
     bench_p.add_argument("--repeats", type=int, default=None,
                          help="interleaved rounds of timed calls (default: 5, --quick: 2; the seeds rows at most 3)")

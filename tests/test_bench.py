@@ -1,6 +1,5 @@
-"""The bench's plumbing on a tiny config: every row, the files, the CLI, the Brax patch.
-No speed is asserted. The Brax peer compiles for ~2 minutes here, so its end-to-end test runs
-only with HIPJAX_TEST_PEER=1."""
+"""The bench's plumbing on a tiny config: every row (Brax's SAC peer included), the files, the
+CLI, the Brax patches. No speed is asserted."""
 
 import json
 import os
@@ -24,7 +23,7 @@ TINY = hipjax.Config(
 PAPER = hipjax.replace(TINY, **{name: hipjax.config.get(hipjax.Config(), name) for name in bench.suite.PEER_SCHEDULE})
 ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer",
         "program, peer schedule", "compile", "seeds 1", "seeds 2", "sweep 2", "speed, devices 2 / 1")
-UNMEASURED = ("peer", "speed, devices 2 / 1")     # --no_peer; devices only outside --quick
+UNMEASURED = ("speed, devices 2 / 1",)            # only outside --quick
 
 
 # Session scope: built once per worker even where a scheduler interleaves files (minutes of compiles).
@@ -32,7 +31,7 @@ UNMEASURED = ("peer", "speed, devices 2 / 1")     # --no_peer; devices only outs
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     lines = []
-    record = bench.run(TINY, steps=20, quick=True, peer=False, out_dir=str(out), sweep_row=True,
+    record = bench.run(TINY, steps=20, quick=True, out_dir=str(out), sweep_row=True,
                        command="python -m hipjax bench --env cartpole_swingup_v0 --quick", log=lines.append)
     return record, out, "\n".join(lines)
 
@@ -48,9 +47,24 @@ def test_every_row_is_measured_and_printed(result):
     for name in ROWS:
         if name not in UNMEASURED:
             assert np.isfinite(values[name]) and values[name] > 0, name
-    assert values["peer"] is None and "skipped" in record["rows"]["peer"]
     assert values["speed, devices 2 / 1"] is None and record["rows"]["devices"] == {"skipped": "--quick"}
     rows = record["rows"]
+    # Brax's SAC at our work: 4 envs, [4, 8] rows per update, 25 agent steps x action repeat 2.
+    peer = rows["peer"]
+    assert peer["settings"]["num_envs"] == 4 and peer["settings"]["batch_size"] == 32
+    assert peer["settings"]["episode_length"] == 50 and peer["agent_steps_per_epoch"] == [80, 80]
+    assert "device_put_replicated" not in vars(jax)
+    # Its timed epochs are the rounds: after each, one call of every timer, the program first
+    # (none after the compile epoch); the efficiency and both ratios come from those calls.
+    assert "rounds" not in record["phase_wall_s"] and list(peer["beside_s"]) == ["program", "simulation", "update"]
+    beside = peer["beside_s"]
+    assert rows["program"]["seconds"] == beside["program"] and rows["simulation_ceiling"]["seconds"] == \
+        beside["simulation"]
+    assert rows["efficiency"]["per_round"] == [(s + u) / p for s, u, p in
+                                               zip(beside["simulation"], beside["update"], beside["program"])]
+    pairs = rows["peer_ratio"]["program_pairs"]
+    assert pairs == [80 / ours / (80 / theirs) for ours, theirs in zip(beside["program"], peer["seconds"])]
+    assert rows["peer_ratio"]["peer_schedule_pairs"] == pairs                 # TINY is at Brax's schedule
     assert rows["update_ceiling"]["batch_shape"] == [4, 8]           # joint: [T, B]
     assert rows["update_ceiling"]["flops_per_update"] > 0
     # At Brax's schedule (the fixture's) every loop step is one and the same update.
@@ -58,15 +72,16 @@ def test_every_row_is_measured_and_printed(result):
     assert len(upd["flops_by_loop_step"]) == 1 and upd["flops_per_update"] == upd["flops_by_loop_step"][0]
     assert rows["matmul_ceiling"]["rows"] == 32
     assert {(s["in"], s["out"]) for s in rows["matmul_ceiling"]["shapes"]} >= {(16, 16)}
-    assert rows["compile"]["chunk_s"] > 0 and rows["compile"]["evaluation_s"] > 0
+    assert rows["compile"]["chunk_s"] > 0 and rows["compile"]["evaluation_s"] is None       # --quick
+    assert "evaluation not compiled (--quick)" in printed
     assert [s["seeds"] for s in rows["seeds"]] == [1, 2]
-    # n runs time chunks of K / n loop steps; their seconds per run are scaled to K.
-    assert [s["loop_steps"] for s in rows["seeds"]] == [20, 10] and rows["sweep"]["loop_steps"] == 10
+    # n > 1 runs time chunks of K / 2n loop steps; their seconds per run are scaled to K.
+    assert [s["loop_steps"] for s in rows["seeds"]] == [20, 5] and rows["sweep"]["loop_steps"] == 5
     two = rows["seeds"][1]
-    assert two["seconds_per_seed"] == pytest.approx(min(two["seconds"]) / 2 * 20 / 10)
-    assert two["seconds_per_seed_median"] == pytest.approx(np.median(two["seconds"]) / 2 * 20 / 10)
-    assert two["env_steps_per_s"] == pytest.approx(2 * 10 * 4 / min(two["seconds"]))
-    assert rows["sweep"]["seconds_per_seed"] == pytest.approx(min(rows["sweep"]["seconds"]) / 2 * 20 / 10)
+    assert two["seconds_per_seed"] == pytest.approx(min(two["seconds"]) / 2 * 20 / 5)
+    assert two["seconds_per_seed_median"] == pytest.approx(np.median(two["seconds"]) / 2 * 20 / 5)
+    assert two["env_steps_per_s"] == pytest.approx(2 * 5 * 4 / min(two["seconds"]))
+    assert rows["sweep"]["seconds_per_seed"] == pytest.approx(min(rows["sweep"]["seconds"]) / 2 * 20 / 5)
     # The sweep row: 2 values of one seed, the runs of the seeds 2 row, timed in the same rounds.
     assert rows["sweep"]["runs"] == 2 and rows["sweep"]["seeds"] == 1 and rows["sweep"]["sweep"].count(",") == 1
     assert len(rows["sweep"]["over_seeds"]) == len(rows["seeds"][1]["seconds"])
@@ -76,7 +91,6 @@ def test_every_row_is_measured_and_printed(result):
     assert schedule["changes"] == {} and schedule["same_program"]
     assert schedule["seconds"] == rows["program"]["seconds"]
     assert "its config is at this schedule" in printed
-    assert record["rows"]["peer_ratio"] == {"program_pairs": [], "peer_schedule_pairs": []}    # --no_peer
     assert record["loop_steps"] == 20 and record["members"] == 4
 
 
@@ -87,8 +101,7 @@ def test_targets_are_reported_not_asserted(result):
     assert set(targets) == {"efficiency >= 0.85", "program >= 1.2 x peer", "chunk compile <= 60 s",
                             "per-seed cost falls with seeds", "program >= 1.2 x peer at the peer's schedule",
                             "a 2-value sweep costs what 2 seeds do (within 15%)"}
-    assert targets["program >= 1.2 x peer"] == targets["program >= 1.2 x peer at the peer's schedule"] == "SKIP"
-    assert all(s in ("PASS", "MISS", "SKIP") for s in targets.values())
+    assert all(s in ("PASS", "MISS") for s in targets.values())
     assert "targets:" in printed
 
 
@@ -131,13 +144,13 @@ def test_the_peer_schedule_row_changes_what_brax_does_differently():
     assert peer_schedule_program(Program(hipjax.replace(PAPER, algo="hipbmdp"), fam)) is None
 
 
-def test_rows_of_n_runs_time_k_over_n_loop_steps_and_scale_back_to_k():
+def test_rows_of_n_runs_time_k_over_2n_loop_steps_and_scale_back_to_k():
     from hipjax.bench.suite import per_k, runs_steps
 
-    assert [runs_steps(1000, n) for n in (1, 2, 4, 8)] == [1000, 500, 250, 125]
-    assert runs_steps(1001, 8) == 125                 # floored; per_k scales by the actual 125
+    assert [runs_steps(1000, n) for n in (1, 2, 4, 8)] == [1000, 250, 125, 62]
+    assert runs_steps(1001, 8) == 62                  # floored; per_k scales by the actual 62
     # At least 2 loop steps, so the warm-up (at most half a chunk) ends inside the first chunk.
-    assert (runs_steps(10, 8), runs_steps(3, 8), runs_steps(1, 8)) == (2, 2, 1)
+    assert (runs_steps(10, 8), runs_steps(3, 8), runs_steps(1, 8), runs_steps(3, 1)) == (2, 2, 1, 3)
     assert bench.bench_config(hipjax.Config(), runs_steps(10, 8)).warmup_steps == 1
     rates = {"runs": 4, "loop_steps": 250, "seconds_per_seed": 9.0}
     scaled = per_k(rates, [3.0, 1.0, 2.0], 1000)      # seconds per call of 4 runs x 250 loop steps
@@ -195,6 +208,26 @@ def test_brax_patch_replicates_over_axis_i_and_is_removed_after():
     assert ("device_put_replicated" in vars(jax)) == had
 
 
+def test_interleaved_rounds_call_every_timer_once_per_round_in_order():
+    calls = []
+    timers = {name: (lambda name=name: calls.append(name) or float(len(calls))) for name in ("a", "b", "c")}
+    samples = bench.interleaved(timers, 2)        # the rounds without the peer (--no_peer, or not SAC)
+    assert calls == ["a", "b", "c"] * 2
+    assert samples == {"a": [1.0, 4.0], "b": [2.0, 5.0], "c": [3.0, 6.0]}
+
+
+def test_brax_evaluations_are_left_out_only_inside_the_peer_run():
+    from brax.training import acting
+
+    evaluator = acting.Evaluator
+    with bench.peer._brax_without_evaluation():
+        stand_in = acting.Evaluator(None, None, num_eval_envs=4, episode_length=10, action_repeat=2, key=None)
+        # Brax's loop reads its training clock from what run_evaluation returns.
+        training = {"training/walltime": 3.0, "training/sps": 7.0}
+        assert stand_in.run_evaluation(None, training) == training
+    assert acting.Evaluator is evaluator
+
+
 def test_cli_passes_bench_flags(monkeypatch, tmp_path):
     seen = {}
 
@@ -209,18 +242,3 @@ def test_cli_passes_bench_flags(monkeypatch, tmp_path):
     assert seen["steps"] == 40 and seen["quick"] and not seen["peer"] and seen["out_dir"] == str(tmp_path)
     assert seen["config"].env.name == "cartpole_swingup_v0" and seen["config"].sac.hidden == (16, 16)
     assert seen["command"] == "python -m hipjax " + " ".join(argv)
-
-
-@pytest.mark.skipif(os.environ.get("HIPJAX_TEST_PEER") != "1", reason="Brax compiles ~2 min; HIPJAX_TEST_PEER=1")
-def test_peer_runs_brax_sac_on_the_family():
-    from hipjax import trainer
-
-    program = trainer.build(bench.bench_config(TINY, 20))
-    calls = []
-    rec = bench.peer_rates(program, 1, beside={"ours": lambda: calls.append(1) or 0.5})
-    assert rec["env_steps_per_s"] > 0 and rec["agent_steps_per_epoch"] == [80]
-    # one call after each of the 2 epochs; the one after the compile epoch is not paired
-    assert len(calls) == 2 and rec["beside_s"] == {"ours": [0.5]} and len(rec["seconds"]) == 1
-    assert rec["settings"]["num_envs"] == 4 and rec["settings"]["batch_size"] == 32
-    assert rec["settings"]["episode_length"] == 50                  # 25 agent steps x action repeat 2
-    assert "device_put_replicated" not in vars(jax)

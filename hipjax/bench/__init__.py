@@ -5,15 +5,16 @@
 K = the loop steps of one measurement (`--steps`, default the config's chunk_steps); the
 program is built with chunk_steps = K, one seed (the `seeds` rows cover 1, 2, 4, 8 seeds) and
 a warm-up of at most K/2 loop steps, so every chunk after the first is all updates. The rows
-that train n runs at once (seeds, sweep, devices) time chunks of K / n loop steps instead. Every
+that train n > 1 runs at once (seeds, sweep, devices) time chunks of K / 2n loop steps instead. Every
 timed call comes after a warm-up call (compile excluded); all samples are kept in the JSON.
 
 This machine's speed drifts by tens of percent over minutes, so each ratio is taken between
 calls made next to each other: the simulation, update and program rows are timed in
-interleaved rounds (one call of each per round), and the peer's training epochs alternate with
-chunks of our program (timed from Brax's progress callback, which its own epoch clock
-excludes). A ratio row reports the median over rounds (or epoch pairs) of the per-round ratio;
-a rate row reports its best call.
+interleaved rounds (one call of each per round). With the peer, its training epochs are the
+rounds: after each, Brax's progress callback (which its own epoch clock excludes) makes the
+round's calls, our programs first, so each pairs with the epoch right before it. A ratio row
+reports the median over rounds (or epoch pairs) of the per-round ratio; a rate row reports its
+best call.
 
 - simulation ceiling: the batched family step of the training members alone, random actions,
   K steps in one jitted `lax.scan`.
@@ -35,9 +36,9 @@ a rate row reports its best call.
   once: the row is the program row's own chunk (`same_program`).
 - compile: chunk and evaluation compile seconds (`Program.compiled`).
 - seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed per K loop
-  steps. Each row times chunks of K / n loop steps, scaled to K, so every call costs about one
-  1-seed chunk; the sweep row is scaled alike. The devices rows (2 runs) time chunks of K / 2
-  too, and report their ratio unscaled.
+  steps. Each row of n > 1 times chunks of K / 2n loop steps, scaled to K, so every call costs
+  about half a 1-seed chunk; the sweep row is scaled alike. The devices rows (2 runs) time chunks
+  of K / 4 too, and report their ratio unscaled.
 
 Other row sets, each instead of these: `--render` (hipjax.bench.render), `--conv`
 (hipjax.bench.conv), `--precision` (hipjax.bench.precision: products, update and program in

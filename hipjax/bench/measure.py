@@ -97,8 +97,10 @@ def simulation_timer(program: Program, k: int, key) -> Timer:
     fam, model = program.family, program.train_model
     t = len(program.train_members)
     k_reset, k_run = jax.random.split(key)
-    # Jitted: run eagerly, MJX's reset compiles op by op (hundreds of tiny compiles).
-    state = jax.jit(lambda kk: fam.reset_members(model, kk, program.train_members))(k_reset)
+    # Jitted: run eagerly, MJX's reset compiles op by op (hundreds of tiny compiles). Without the
+    # fields that only a step computes (the warm-up call steps first): 11 s of compile, not 24
+    # (walker_run_v1 on a Zen 1).
+    state = jax.jit(lambda kk: fam.reset_members(model, kk, program.train_members, derived=False))(k_reset)
 
     @jax.jit
     def run(carry):

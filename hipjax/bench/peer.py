@@ -1,5 +1,6 @@
 """The Brax SAC peer on the same family and work, with its JAX-compatibility shim contained in
-`_brax_device_put_replicated` (entered for the peer's run only)."""
+`_brax_device_put_replicated`, and its evaluations left out by `_brax_without_evaluation` (both
+entered for the peer's run only)."""
 
 from __future__ import annotations
 
@@ -42,6 +43,31 @@ def _brax_device_put_replicated():
             jax.device_put_replicated = old
 
 
+class _TrainingMetricsOnly:
+    """Stands in for Brax's `acting.Evaluator`: `run_evaluation` returns the training metrics it
+    is given, which hold the training clock that the bench reads. Brax's clock excludes its
+    evaluations, so leaving them out changes no number; each cost a reset compile and a
+    1000-step unroll of the eval envs, ~170 s of the full bench on a Zen 1 (1baafd2's record)."""
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def run_evaluation(self, policy_params, training_metrics, aggregate_episodes=True):
+        return dict(training_metrics)
+
+
+@contextlib.contextmanager
+def _brax_without_evaluation():
+    from brax.training import acting
+
+    evaluator = acting.Evaluator
+    acting.Evaluator = _TrainingMetricsOnly
+    try:
+        yield
+    finally:
+        acting.Evaluator = evaluator
+
+
 def peer_settings(program: Program) -> dict:
     """Brax SAC arguments that give it our work per env step."""
     cfg, fam = program.config, program.family
@@ -63,9 +89,10 @@ def peer_settings(program: Program) -> dict:
 
 def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None = None) -> dict:
     """Brax's SAC for repeats + 1 epochs of K loop steps (the first includes its compile). After
-    each epoch, Brax's progress callback times one call of each `beside` timer (our chunks), so
-    that every timed Brax epoch has a chunk of ours right after it, under the same machine speed;
-    Brax's epoch clock excludes the callback."""
+    each timed epoch, Brax's progress callback times one call of each `beside` timer, in order (our
+    chunks first), so that every timed Brax epoch has a chunk of ours right after it, under the
+    same machine speed; Brax's epoch clock excludes the callback. The calls after the compile epoch
+    would pair with nothing, so they are not made."""
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac_train
     from mujoco_playground._src import wrapper
@@ -84,12 +111,12 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
     def progress(step, metrics):
         point = {"step": int(step), "walltime": float(metrics.get("training/walltime", float("nan"))),
                  "sps": float(metrics.get("training/sps", float("nan")))}
-        if step > 0:
+        if step > 0 and any(p["step"] > 0 for p in points):
             point["beside_s"] = {name: call() for name, call in beside.items()}
         points.append(point)
 
     t0 = time.perf_counter()
-    with _brax_device_put_replicated():
+    with _brax_device_put_replicated(), _brax_without_evaluation():
         sac_train.train(
             environment=fam._task, num_timesteps=num_timesteps, episode_length=s["episode_length"],
             wrap_env_fn=wrapper.wrap_for_brax_training, action_repeat=ar, num_envs=t,
@@ -115,6 +142,7 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
             "seconds": seconds, "agent_steps_per_epoch": steps,
             # beside_s[name][i]: the call timed right after the epoch of seconds[i]
             "beside_s": {name: [p["beside_s"][name] for p in trained[1:]] for name in beside},
+            "evaluations": "left out: Brax's training clock excludes them",
             "brax_sps_over_action_repeat": [p["sps"] / ar for p in trained[1:]],
             "wall_s": total, "first_epoch_walltime_s": trained[0]["walltime"],
             "differences": [

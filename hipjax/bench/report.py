@@ -67,7 +67,7 @@ def markdown(record: dict) -> str:
              f"- work: K = {record['loop_steps']} loop steps x {record['members']} training members, "
              f"{record['updates_per_loop_step']} update(s) per loop step; {record['statistic']}, "
              f"{record['repeats']} repeats after a warm-up call (compile excluded); the rows of n runs (seeds, "
-             "sweep, devices) time chunks of K / n loop steps in at most 3 rounds",
+             "sweep, devices) time chunks of K / 2n loop steps in at most 3 rounds",
              "", "```", record["command"], "```", "",
              "| row | value | unit | detail |", "|---|---:|---|---|"]
     lines += [f"| {r['name']} | {_fmt(r['value'], r['unit'])} | {r['unit']} | {r['detail']} |" for r in record["table"]]

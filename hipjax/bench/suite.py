@@ -31,7 +31,7 @@ from hipjax.program import Program
 
 SEED_COUNTS = (1, 2, 4, 8)
 QUICK_SEED_COUNTS = (1, 2)
-QUICK_STEPS = 500          # --quick's K unless --steps is given: half the rounds' time
+QUICK_STEPS = 250          # --quick's K unless --steps is given: a quarter of the rounds' time
 DEFAULT_OUT = os.path.join("experiments", "results", "bench")
 # Forced host devices are threads of one process on the same cores: no hardware is added.
 DEVICES_NOTE = ("host devices share this machine's {cores} cores, so the ratio says how well two device programs "
@@ -61,9 +61,10 @@ def _schedule_text(cfg: Config) -> str:
 
 
 def runs_steps(k: int, runs: int) -> int:
-    """The chunk of a row that trains `runs` runs at once: K / runs loop steps, and at least 2
-    (or K), so that its warm-up (at most half a chunk, `bench_config`) ends inside its first."""
-    return max(min(k, 2), k // runs)
+    """The chunk of a row that trains `runs` > 1 runs at once: K / (2 runs) loop steps, and at
+    least 2 (or K), so that its warm-up (at most half a chunk, `bench_config`) ends inside its
+    first. One run is the program row's own chunk of K."""
+    return k if runs == 1 else max(min(k, 2), k // (2 * runs))
 
 
 def runs_config(cfg: Config, runs: int) -> Config:
@@ -85,8 +86,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     """Runs every row in this process and returns the record (also written under `out_dir`
     as <env>-<algo>.json/.md unless out_dir is None). `program` may be a Program built with
     `bench_config(config, steps or QUICK_STEPS)` (`--quick`; else `steps`) to reuse its family.
-    `quick` is 2 rounds at K = QUICK_STEPS (unless `steps`), seeds rows 1 and 2, and no sweep or
-    devices rows; `sweep_row` overrides whether the sweep row runs."""
+    `quick` is 2 rounds at K = QUICK_STEPS (unless `steps`), seeds rows 1 and 2, no sweep or
+    devices rows, and no evaluation compile; `sweep_row` overrides whether the sweep row runs."""
     from hipjax import trainer
 
     cfg = bench_config(config, steps or (QUICK_STEPS if quick else None))
@@ -128,10 +129,14 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
 
     say(f"bench: {cfg.algo} on {cfg.env.name}, K={k} loop steps x {t} members, {u} update(s) per loop "
         f"step, {repeats} interleaved rounds")
-    say("  compiling the simulation, the update and the program (chunk and evaluation) ...")
+    say("  compiling the simulation, the update and the program (chunk" + ("" if quick else " and evaluation")
+        + ") ...")
     timers = {"simulation": simulation_timer(program, k, k_sim)}
+    phase("compile_simulation")
     timers["update"], upd_info = update_timer(program, k * u, k_upd)
-    timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=True)
+    phase("compile_update")
+    timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=not quick)
+    phase("compile_program")
     # Brax's SAC steps its actor, temperature and target on every update, all three from the
     # parameters before the update; the paper's schedule (ours by default) every second loop
     # step, the actor after the critic. The same program at Brax's schedule and order is Brax's
@@ -140,10 +145,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     schedule_program, peer_changes = peer_schedule_program(program), peer_schedule_changes(cfg)
     if schedule_program is not None:
         timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False)
-    phase("compile")
-    say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
-    samples = interleaved(timers, repeats)
-    phase("rounds")
+        phase("compile_peer_schedule")
 
     shape = upd_info.pop("kernel_shapes")
     say("  matmul ceiling ...")
@@ -151,18 +153,26 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     mm = matmul_ceiling(shape, rows_n, repeats, k_mm, cfg.sac.precision)
     phase("matmul_ceiling")
 
-    programs = [name for name in ("program", "program, peer schedule") if name in timers]
+    # With the peer, its epochs are the rounds: after each, one call of every timer, our programs
+    # first (the pairs of Brax's epoch). One set of calls then gives both the efficiency and the
+    # peer ratios; rounds of their own cost 7.5 of the full bench's 45 minutes on a Zen 1.
     peer_rec = None
     if peer and cfg.algo != "sac":
         peer_rec = {"skipped": f"Brax's peer is SAC; this bench's algorithm is {cfg.algo}"}
     elif peer:
-        say("  peer: Brax SAC, with " + " and ".join(programs) + " timed after each of its epochs ...")
-        peer_rec = peer_rates(program, repeats, beside={name: timers[name] for name in programs})
+        order = sorted(timers, key=lambda name: not name.startswith("program"))
+        say(f"  peer: Brax SAC, {repeats} timed epochs, each followed by a round of: " + ", ".join(order) + " ...")
+        peer_rec = peer_rates(program, repeats, beside={name: timers[name] for name in order})
+        samples = peer_rec["beside_s"]
         phase("peer")
         if cfg.env.fidelity != "fast":
             peer_rec["note"] = f"fidelity={cfg.env.fidelity}'s observation/reward hooks are not applied in Brax's loop"
     else:
         peer_rec = {"skipped": "--no_peer"}
+    if "skipped" in peer_rec:
+        say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
+        samples = interleaved(timers, repeats)
+        phase("rounds")
 
     sim = {"env_steps_per_s": k * t / min(samples["simulation"]), "seconds": samples["simulation"],
            "loop_steps": k, "members": t}
@@ -175,9 +185,10 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     del schedule_program
 
     # Seeds rows in interleaved rounds too, so per-seed costs are compared at one machine speed.
-    # n runs time a chunk of K / n loop steps, so that every call costs about one 1-seed chunk
-    # (at K each, the rows took 17.5 of the full bench's 38 minutes). The per-call cost that the
-    # scaling back to K leaves in is ~0.3% of a K / 8 chunk (experiments/seeds_chunk_length_ab.py).
+    # n > 1 runs time a chunk of K / (2n) loop steps, so that every call costs about half a 1-seed
+    # chunk (at K each, the rows took 17.5 of the full bench's 38 minutes; at K / n, 12 of 45 on a
+    # Zen 1). The per-call cost that the scaling back to K leaves in is ~0.3% of a K / 8 chunk
+    # (experiments/seeds_chunk_length_ab.py).
     seed_repeats = min(repeats, 3)
     seed_timers, seed_programs, seed_compile = {1: timers["program"]}, {1: program}, {1: {}}
     for n in seed_counts:
@@ -240,7 +251,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                                      "from_best_calls": predicted / min(samples["program"])},
                       "peer_ratio": {"program_pairs": peer_pairs, "peer_schedule_pairs": schedule_pairs},
                       "update_gflops": {"achieved": achieved, "over_matmul_ceiling": mm_ratio},
-                      "compile": {"chunk_s": prog["compile_chunk_s"], "evaluation_s": prog["compile_eval_s"]}}
+                      "compile": {"chunk_s": prog["compile_chunk_s"], "evaluation_s": prog.get("compile_eval_s")}}
 
     table = [
         _row("simulation ceiling", sim["env_steps_per_s"], "env-steps/s",
@@ -274,7 +285,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                f"({_span(schedule_pairs)})" if schedule_ratio else "")))
     table += [
         _row("compile", prog["compile_chunk_s"], "s",
-             f"training chunk; evaluation {prog['compile_eval_s']:.1f} s"),
+             "training chunk; evaluation " + (f"{prog['compile_eval_s']:.1f} s" if "compile_eval_s" in prog
+                                                else "not compiled (--quick)")),
     ]
     for rec in seeds:
         table.append(_row(f"seeds {rec['seeds']}", rec["env_steps_per_s"], "env-steps/s",
