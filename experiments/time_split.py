@@ -7,8 +7,9 @@ Each op class of each program is timed alone in its own jitted `lax.scan` of K l
 built from that program's own parts (ours from `hipjax`, Brax's from `brax.training`'s public
 modules and Playground's wrapper, as its `sac_train.train` assembles them); `glue` is the whole
 program's time minus the sum of its classes: what running the classes in one scan body adds.
-Every part is called once right after each Brax training epoch (Brax's progress callback, which
-its epoch clock excludes), so all of a round's numbers share one machine speed.
+Every part is called once right after each timed Brax training epoch (Brax's progress callback,
+which its epoch clock excludes; none after the compile epoch), so all of a round's numbers share
+one machine speed.
 
     python experiments/time_split.py [--steps K] [--rounds R] [--width W] [--out DIR]
 

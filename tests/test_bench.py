@@ -54,9 +54,16 @@ def test_every_row_is_measured_and_printed(result):
     assert peer["settings"]["num_envs"] == 4 and peer["settings"]["batch_size"] == 32
     assert peer["settings"]["episode_length"] == 50 and peer["agent_steps_per_epoch"] == [80, 80]
     assert "device_put_replicated" not in vars(jax)
+    # Brax's callbacks: before training (step 0), after the compile epoch (no calls: they would pair
+    # with nothing), after each timed epoch; none saw an evaluation's metrics.
+    points = peer["points"]
+    assert [p["step"] > 0 for p in points] == [False, True, True, True]
+    assert ["beside_s" in p for p in points] == [False, False, True, True]
+    assert not any(p["evaluated"] for p in points)
     # Its timed epochs are the rounds: after each, one call of every timer, the program first
     # (none after the compile epoch); the efficiency and both ratios come from those calls.
-    assert "rounds" not in record["phase_wall_s"] and list(peer["beside_s"]) == ["program", "simulation", "update"]
+    assert "rounds" not in record["phase_wall_s"] and record["rounds"] == "the peer's timed epochs"
+    assert list(peer["beside_s"]) == ["program", "simulation", "update"]
     beside = peer["beside_s"]
     assert rows["program"]["seconds"] == beside["program"] and rows["simulation_ceiling"]["seconds"] == \
         beside["simulation"]
@@ -120,6 +127,7 @@ def test_json_and_markdown_are_written(result):
     with open(stem + ".md") as f:
         md = f.read()
     assert saved["command"] in md and machine["cpu"] in md and f"jax {jax.__version__}" in md
+    assert "the rounds are the peer's timed epochs" in md
     for name in ROWS:
         assert f"| {name} |" in md
 

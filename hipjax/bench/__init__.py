@@ -34,7 +34,7 @@ best call.
   update, as Brax's SAC does, instead of the paper's every second loop step: the same FLOPs as
   the peer, so program/peer is reported both ways. A config already at that schedule is timed
   once: the row is the program row's own chunk (`same_program`).
-- compile: chunk and evaluation compile seconds (`Program.compiled`).
+- compile: chunk and evaluation compile seconds (`Program.compiled`; no evaluation under --quick).
 - seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed per K loop
   steps. Each row of n > 1 times chunks of K / 2n loop steps, scaled to K, so every call costs
   about half a 1-seed chunk; the sweep row is scaled alike. The devices rows (2 runs) time chunks

@@ -46,8 +46,9 @@ def _brax_device_put_replicated():
 class _TrainingMetricsOnly:
     """Stands in for Brax's `acting.Evaluator`: `run_evaluation` returns the training metrics it
     is given, which hold the training clock that the bench reads. Brax's clock excludes its
-    evaluations, so leaving them out changes no number; each cost a reset compile and a
-    1000-step unroll of the eval envs, ~170 s of the full bench on a Zen 1 (1baafd2's record)."""
+    evaluations, so leaving them out changes no number. They cost a reset and an unroll compile
+    and then, at each of the epochs + 1 evaluations, an episode of the eval envs: ~170 s of the
+    full bench on a Zen 1 (the record of e3fb973, at 1baafd2)."""
 
     def __init__(self, *args, **kwargs):
         pass
@@ -74,7 +75,7 @@ def peer_settings(program: Program) -> dict:
     t = len(program.train_members)
     rows = update_batch_shape(cfg, t)
     return {
-        "num_envs": t, "num_eval_envs": t,
+        "num_envs": t, "num_eval_envs": t,           # Brax's argument; nothing evaluates (_brax_without_evaluation)
         "batch_size": rows[0] * rows[1],
         "grad_updates_per_step": updates_per_loop_step(cfg, t),
         "hidden_layer_sizes": tuple(cfg.sac.hidden),
@@ -89,10 +90,11 @@ def peer_settings(program: Program) -> dict:
 
 def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None = None) -> dict:
     """Brax's SAC for repeats + 1 epochs of K loop steps (the first includes its compile). After
-    each timed epoch, Brax's progress callback times one call of each `beside` timer, in order (our
-    chunks first), so that every timed Brax epoch has a chunk of ours right after it, under the
-    same machine speed; Brax's epoch clock excludes the callback. The calls after the compile epoch
-    would pair with nothing, so they are not made."""
+    each timed epoch, Brax's progress callback times one call of each `beside` timer, in order, so
+    that every timed Brax epoch has the first of them right after it, under the same machine speed;
+    Brax's epoch clock excludes the callback. The calls after the compile epoch would pair with
+    nothing, so they are not made. `points` records each callback: its step, Brax's clock, whether
+    the metrics held an evaluation's (never: `_brax_without_evaluation`), and the calls made."""
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac_train
     from mujoco_playground._src import wrapper
@@ -110,8 +112,9 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
 
     def progress(step, metrics):
         point = {"step": int(step), "walltime": float(metrics.get("training/walltime", float("nan"))),
-                 "sps": float(metrics.get("training/sps", float("nan")))}
-        if step > 0 and any(p["step"] > 0 for p in points):
+                 "sps": float(metrics.get("training/sps", float("nan"))),
+                 "evaluated": any(name.startswith("eval/") for name in metrics)}
+        if any(p["step"] > 0 for p in points):          # after a timed epoch
             point["beside_s"] = {name: call() for name, call in beside.items()}
         points.append(point)
 
@@ -142,7 +145,7 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
             "seconds": seconds, "agent_steps_per_epoch": steps,
             # beside_s[name][i]: the call timed right after the epoch of seconds[i]
             "beside_s": {name: [p["beside_s"][name] for p in trained[1:]] for name in beside},
-            "evaluations": "left out: Brax's training clock excludes them",
+            "evaluations": "left out: Brax's training clock excludes them", "points": points,
             "brax_sps_over_action_repeat": [p["sps"] / ar for p in trained[1:]],
             "wall_s": total, "first_epoch_walltime_s": trained[0]["walltime"],
             "differences": [

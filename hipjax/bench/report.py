@@ -67,7 +67,9 @@ def markdown(record: dict) -> str:
              f"- work: K = {record['loop_steps']} loop steps x {record['members']} training members, "
              f"{record['updates_per_loop_step']} update(s) per loop step; {record['statistic']}, "
              f"{record['repeats']} repeats after a warm-up call (compile excluded); the rows of n runs (seeds, "
-             "sweep, devices) time chunks of K / 2n loop steps in at most 3 rounds",
+             "sweep, devices) time chunks of K / 2n loop steps (n > 1) in at most 3 rounds"
+             + ("; the rounds are the peer's timed epochs, each followed by one call of every timer"
+                if record.get("rounds") == "the peer's timed epochs" else ""),
              "", "```", record["command"], "```", "",
              "| row | value | unit | detail |", "|---|---:|---|---|"]
     lines += [f"| {r['name']} | {_fmt(r['value'], r['unit'])} | {r['unit']} | {r['detail']} |" for r in record["table"]]

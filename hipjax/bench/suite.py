@@ -129,13 +129,14 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
 
     say(f"bench: {cfg.algo} on {cfg.env.name}, K={k} loop steps x {t} members, {u} update(s) per loop "
         f"step, {repeats} interleaved rounds")
-    say("  compiling the simulation, the update and the program (chunk" + ("" if quick else " and evaluation")
-        + ") ...")
+    with_eval_compile = not quick
+    say("  compiling the simulation, the update and the program (chunk"
+        + (" and evaluation" if with_eval_compile else "") + ") ...")
     timers = {"simulation": simulation_timer(program, k, k_sim)}
     phase("compile_simulation")
     timers["update"], upd_info = update_timer(program, k * u, k_upd)
     phase("compile_update")
-    timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=not quick)
+    timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=with_eval_compile)
     phase("compile_program")
     # Brax's SAC steps its actor, temperature and target on every update, all three from the
     # parameters before the update; the paper's schedule (ours by default) every second loop
@@ -156,7 +157,6 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # With the peer, its epochs are the rounds: after each, one call of every timer, our programs
     # first (the pairs of Brax's epoch). One set of calls then gives both the efficiency and the
     # peer ratios; rounds of their own cost 7.5 of the full bench's 45 minutes on a Zen 1.
-    peer_rec = None
     if peer and cfg.algo != "sac":
         peer_rec = {"skipped": f"Brax's peer is SAC; this bench's algorithm is {cfg.algo}"}
     elif peer:
@@ -169,6 +169,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             peer_rec["note"] = f"fidelity={cfg.env.fidelity}'s observation/reward hooks are not applied in Brax's loop"
     else:
         peer_rec = {"skipped": "--no_peer"}
+    record["rounds"] = "the peer's timed epochs" if "skipped" not in peer_rec else "interleaved"
     if "skipped" in peer_rec:
         say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
         samples = interleaved(timers, repeats)
@@ -188,7 +189,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # n > 1 runs time a chunk of K / (2n) loop steps, so that every call costs about half a 1-seed
     # chunk (at K each, the rows took 17.5 of the full bench's 38 minutes; at K / n, 12 of 45 on a
     # Zen 1). The per-call cost that the scaling back to K leaves in is ~0.3% of a K / 8 chunk
-    # (experiments/seeds_chunk_length_ab.py).
+    # (experiments/seeds_chunk_length_ab.py), so ~0.6% of the 8 seeds' K / 16.
     seed_repeats = min(repeats, 3)
     seed_timers, seed_programs, seed_compile = {1: timers["program"]}, {1: program}, {1: {}}
     for n in seed_counts:
@@ -232,7 +233,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     flops = upd["flops_per_update"]
     achieved = flops * upd["updates_per_s"] / 1e9 if flops else None
     mm_ratio = achieved / mm["gflops"] if achieved else None
-    peer_rate = peer_rec.get("env_steps_per_s") if peer_rec else None
+    peer_rate = peer_rec.get("env_steps_per_s")
 
     def paired(name):
         """program/peer per Brax epoch and our chunk timed right after it."""
@@ -269,7 +270,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
              f"(simulation + update s) / program s, median of {len(per_round)} rounds ({_span(per_round)}); "
              f"best calls: {predicted:.3g} s / {min(samples['program']):.3g} s per chunk"),
         _row("peer", peer_rate, "env-steps/s",
-             peer_rec.get("skipped") if peer_rec and "skipped" in peer_rec else
+             peer_rec["skipped"] if "skipped" in peer_rec else
              f"Brax {record['machine']['brax']} SAC, {peer_rec['settings']['num_envs']} envs, batch "
              f"{peer_rec['settings']['batch_size']}, {peer_rec['settings']['grad_updates_per_step']} update(s) "
              f"per step; program/peer = {peer_ratio:.2f}, median of {len(peer_pairs)} epoch pairs "
@@ -285,7 +286,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                f"({_span(schedule_pairs)})" if schedule_ratio else "")))
     table += [
         _row("compile", prog["compile_chunk_s"], "s",
-             "training chunk; evaluation " + (f"{prog['compile_eval_s']:.1f} s" if "compile_eval_s" in prog
+             "training chunk; evaluation " + (f"{prog['compile_eval_s']:.1f} s" if with_eval_compile
                                                 else "not compiled (--quick)")),
     ]
     for rec in seeds:
