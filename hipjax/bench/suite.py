@@ -169,8 +169,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             peer_rec["note"] = f"fidelity={cfg.env.fidelity}'s observation/reward hooks are not applied in Brax's loop"
     else:
         peer_rec = {"skipped": "--no_peer"}
-    record["rounds"] = "the peer's timed epochs" if "skipped" not in peer_rec else "interleaved"
+    record["rounds"] = "the peer's timed epochs"
     if "skipped" in peer_rec:
+        record["rounds"] = "interleaved"
         say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
         samples = interleaved(timers, repeats)
         phase("rounds")
