@@ -63,10 +63,13 @@ def test_every_row_is_measured_and_printed(result):
     # Its timed epochs are the rounds: after each, one call of every timer, the program first
     # (none after the compile epoch); the efficiency and both ratios come from those calls.
     assert "rounds" not in record["phase_wall_s"] and record["rounds"] == "the peer's timed epochs"
-    assert list(peer["beside_s"]) == ["program", "simulation", "update"]
+    assert list(peer["beside_s"]) == ["program", "simulation", "update", "seeds 2", "sweep"]
     beside = peer["beside_s"]
     assert rows["program"]["seconds"] == beside["program"] and rows["simulation_ceiling"]["seconds"] == \
         beside["simulation"]
+    # The rows of several runs in the same rounds (all of --quick's 2); the 1-seed row is the program's calls.
+    assert rows["seeds"][1]["seconds"] == beside["seeds 2"] and rows["sweep"]["seconds"] == beside["sweep"]
+    assert rows["seeds"][0]["seconds"] == beside["program"]
     assert rows["efficiency"]["per_round"] == [(s + u) / p for s, u, p in
                                                zip(beside["simulation"], beside["update"], beside["program"])]
     pairs = rows["peer_ratio"]["program_pairs"]
@@ -130,6 +133,44 @@ def test_json_and_markdown_are_written(result):
     assert "the rounds are the peer's timed epochs" in md
     for name in ROWS:
         assert f"| {name} |" in md
+
+
+@pytest.mark.slow
+def test_without_the_peer_rounds_are_interleaved_and_the_devices_rows_load_the_seeds_chunk(tmp_path):
+    """The bench outside --quick and without Brax, at the paper's schedule: a second program for
+    the peer-schedule row, the evaluation compiled, and the devices subprocess, whose 1-device
+    program is the seeds 2 row's compiled chunk, loaded, not compiled again."""
+    record = bench.run(PAPER, steps=20, peer=False, repeats=1, seed_counts=(1, 2), sweep_row=False, out_dir=None,
+                       log=None)
+    rows, phases = record["rows"], record["phase_wall_s"]
+    assert record["rounds"] == "interleaved" and "rounds" in phases and "peer" not in phases
+    assert rows["peer"] == {"skipped": "--no_peer"} and rows["peer_ratio"]["program_pairs"] == []
+    schedule = rows["program_peer_schedule"]
+    assert not schedule["same_program"] and schedule["changes"] == bench.suite.PEER_SCHEDULE
+    assert len(schedule["seconds"]) == len(rows["program"]["seconds"]) == 1
+    assert rows["compile"]["evaluation_s"] > 0
+    assert rows["seeds"][0]["seconds"] == rows["program"]["seconds"] and len(rows["seeds"][1]["seconds"]) == 1
+    devices = rows["devices"]
+    assert devices["chunk_1_device"].startswith("the seeds 2 row's, loaded"), devices
+    assert devices["compile_chunk_s"]["1"] is None and devices["compile_chunk_s"]["2"] > 0
+    assert devices["loop_steps"] == rows["seeds"][1]["loop_steps"] == 5 and devices["devices"] == 2
+    assert devices["ratios"] == [a / b for a, b in zip(devices["seconds"]["1"], devices["seconds"]["2"])]
+    assert "speed, devices 2 / 1" in [r["name"] for r in record["table"]]
+
+
+def test_the_peer_schedule_program_starts_from_the_programs_init():
+    """The bench starts the peer-schedule row from a copy of the program's init: the schedule is
+    not in the state, so the two inits are the same arrays."""
+    import envs
+    from hipjax.bench.suite import peer_schedule_program
+    from hipjax.program import Program
+
+    program = Program(PAPER, envs.make("cartpole_swingup_v0"))
+    key = jax.random.PRNGKey(3)
+    ours, theirs = program.init(key), peer_schedule_program(program).init(key)
+    assert jax.tree.structure(ours) == jax.tree.structure(theirs)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_the_peer_schedule_row_changes_what_brax_does_differently():
@@ -222,6 +263,15 @@ def test_interleaved_rounds_call_every_timer_once_per_round_in_order():
     samples = bench.interleaved(timers, 2)        # the rounds without the peer (--no_peer, or not SAC)
     assert calls == ["a", "b", "c"] * 2
     assert samples == {"a": [1.0, 4.0], "b": [2.0, 5.0], "c": [3.0, 6.0]}
+
+
+def test_a_row_timed_in_the_last_rounds_skips_the_first_ones():
+    calls = []
+    timers = {"a": lambda: calls.append("a") or 1.0,
+              "b": bench.timing.in_last_rounds(lambda: calls.append("b") or 2.0, rounds=3, last=2)}
+    samples = bench.interleaved(timers, 3)
+    assert calls == ["a", "a", "b", "a", "b"]
+    assert samples == {"a": [1.0] * 3, "b": [None, 2.0, 2.0]} and bench.timing.timed(samples["b"]) == [2.0, 2.0]
 
 
 def test_brax_evaluations_are_left_out_only_inside_the_peer_run():

@@ -92,15 +92,18 @@ def kernel_shapes(agent) -> dict[tuple[int, int], int]:
 
 
 # -- rows -----------------------------------------------------------------------------------------
-def simulation_timer(program: Program, k: int, key) -> Timer:
-    """K batched family steps of the training members, random actions, in one jitted scan."""
+def simulation_timer(program: Program, k: int, key, state=None) -> Timer:
+    """K batched family steps of the training members, random actions, in one jitted scan, from
+    `state` (the members' env state, e.g. run 0 of a program's init, whose reset is compiled
+    already) or from a reset here."""
     fam, model = program.family, program.train_model
     t = len(program.train_members)
     k_reset, k_run = jax.random.split(key)
-    # Jitted: run eagerly, MJX's reset compiles op by op (hundreds of tiny compiles). Without the
-    # fields that only a step computes (the warm-up call steps first): 11 s of compile, not 24
-    # (walker_run_v1 on a Zen 1).
-    state = jax.jit(lambda kk: fam.reset_members(model, kk, program.train_members, derived=False))(k_reset)
+    if state is None:
+        # Jitted: run eagerly, MJX's reset compiles op by op (hundreds of tiny compiles). Without
+        # the fields that only a step computes (the warm-up call steps first): 11 s of compile,
+        # not 24 (walker_run_v1 on a Zen 1).
+        state = jax.jit(lambda kk: fam.reset_members(model, kk, program.train_members, derived=False))(k_reset)
 
     @jax.jit
     def run(carry):
@@ -208,18 +211,33 @@ def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, 
             "rows": rows, "precision": precision, "shapes": per_shape}
 
 
-def program_timer(program: Program, key, *, with_eval_compile: bool) -> tuple[Timer, dict]:
+def compile_chunk(program: Program, state) -> tuple[jax.stages.Lowered, jax.stages.Compiled, float]:
+    """The training chunk lowered for `state` and compiled ahead of time with its own XLA
+    options, and the compile's seconds."""
+    lowered = program.train_chunk.lower(state)
+    t0 = time.perf_counter()
+    chunk = lowered.compile(compiler_options=program.chunk_compiler_options())
+    return lowered, chunk, time.perf_counter() - t0
+
+
+def program_timer(program: Program, key, *, with_eval_compile: bool, state=None,
+                  chunk=None) -> tuple[Timer, dict]:
     """Compiles the chunk (and the evaluation if asked) and runs one warm-up chunk; each timed
-    chunk after it must be all updates (checked)."""
+    chunk after it must be all updates (checked). `state`: an init state of this program to
+    start from instead of `program.init(key)` (it is donated); `chunk`: the chunk compiled
+    already (`compile_chunk`), whose compile is then not timed here."""
     k = program.config.chunk_steps
-    state = program.init(key)
+    state = program.init(key) if state is None else state
     jax.block_until_ready(state)
     if with_eval_compile:
+        if chunk is not None:
+            raise ValueError("program_timer: with_eval_compile compiles the chunk too; pass no chunk")
         chunk, _, compile_times = program.compiled(state)
+    elif chunk is None:
+        _, chunk, seconds = compile_chunk(program, state)
+        compile_times = {"compile_chunk_s": seconds}
     else:
-        t0 = time.perf_counter()
-        chunk = program.train_chunk.lower(state).compile(compiler_options=program.chunk_compiler_options())
-        compile_times = {"compile_chunk_s": time.perf_counter() - t0}
+        compile_times = {}
     timed = [False]
 
     def call(state):

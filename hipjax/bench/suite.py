@@ -10,12 +10,14 @@ import time
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from hipjax import config as config_lib
 from hipjax.bench import scale
 from hipjax.bench.measure import (
     bench_config,
+    compile_chunk,
     matmul_ceiling,
     program_rates,
     program_timer,
@@ -25,7 +27,7 @@ from hipjax.bench.measure import (
 )
 from hipjax.bench.peer import peer_rates
 from hipjax.bench.report import _command, _fmt, _row, _span, _target, text_table, write
-from hipjax.bench.timing import interleaved, machine_info, median
+from hipjax.bench.timing import in_last_rounds, interleaved, machine_info, median, timed
 from hipjax.config import Config, ConfigError
 from hipjax.program import Program
 
@@ -132,21 +134,30 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     with_eval_compile = not quick
     say("  compiling the simulation, the update and the program (chunk"
         + (" and evaluation" if with_eval_compile else "") + ") ...")
-    timers = {"simulation": simulation_timer(program, k, k_sim)}
+    # One init serves three rows: the simulation starts from its run 0's members (their reset is
+    # compiled once), and the peer-schedule program from a copy of it (its init is the same
+    # function of the same key: the schedule is not in the state).
+    init = program.init(k_prog)
+    sim_start = jax.tree.map(lambda x: x[0], init.seeds.env)
+    schedule_program, peer_changes = peer_schedule_program(program), peer_schedule_changes(cfg)
+    schedule_init = None if schedule_program is None else jax.tree.map(jnp.copy, init)
+    timers = {"simulation": simulation_timer(program, k, k_sim, state=sim_start)}
     phase("compile_simulation")
     timers["update"], upd_info = update_timer(program, k * u, k_upd)
     phase("compile_update")
-    timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=with_eval_compile)
+    timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=with_eval_compile,
+                                                     state=init)
     phase("compile_program")
     # Brax's SAC steps its actor, temperature and target on every update, all three from the
     # parameters before the update; the paper's schedule (ours by default) every second loop
     # step, the actor after the critic. The same program at Brax's schedule and order is Brax's
     # algorithm, equal in the FLOPs too, so the peer ratio is reported both ways.
     # A config already at the peer's schedule is its own peer-schedule row: no second compile.
-    schedule_program, peer_changes = peer_schedule_program(program), peer_schedule_changes(cfg)
     if schedule_program is not None:
-        timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False)
+        timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False,
+                                                            state=schedule_init)
         phase("compile_peer_schedule")
+    del init, schedule_init
 
     shape = upd_info.pop("kernel_shapes")
     say("  matmul ceiling ...")
@@ -154,13 +165,49 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     mm = matmul_ceiling(shape, rows_n, repeats, k_mm, cfg.sac.precision)
     phase("matmul_ceiling")
 
+    # The seeds rows: n > 1 runs time a chunk of K / (2n) loop steps, so that every call costs
+    # about half a 1-seed chunk (at K each, the rows took 17.5 of the full bench's 38 minutes; at
+    # K / n, 12 of 45 on a Zen 1). The per-call cost that the scaling back to K leaves in is ~0.3%
+    # of a K / 8 chunk (experiments/seeds_chunk_length_ab.py), so ~0.6% of the 8 seeds' K / 16.
+    # The 1-seed row is the program row's own calls.
+    seed_repeats = min(repeats, 3)
+    seed_programs, seed_compile, seed_timers = {1: program}, {1: {}}, {}
+    devices_chunk = None                # the seeds 2 row's chunk, loaded by the devices rows' 1 device
+    for n in seed_counts:
+        if n > 1:
+            say(f"  compiling the chunk of {n} seeds ({runs_steps(k, n)} loop steps) ...")
+            seed_programs[n] = Program(dataclasses.replace(runs_config(cfg, n), seeds=n), fam)
+            state = seed_programs[n].init(k_seeds)
+            lowered, chunk, seconds = compile_chunk(seed_programs[n], state)
+            if n == 2 and not quick:
+                devices_chunk = scale.SharedChunk.of(lowered, chunk)
+            seed_timers[n], _ = program_timer(seed_programs[n], k_seeds, with_eval_compile=False, state=state,
+                                              chunk=chunk)
+            seed_compile[n] = {"compile_chunk_s": seconds}
+            del state, lowered, chunk
+    # A sweep of as many values as a seeds row (up to 4, to keep the bench's time), one seed each:
+    # the same number of runs and loop steps.
+    points = max(n for n in seed_counts if n <= 4)
+    if sweep_row and points > 1:
+        say(f"  compiling the chunk of a {points}-value sweep ({runs_steps(k, points)} loop steps) ...")
+        seed_programs["sweep"] = Program(scale.sweep_config(runs_config(cfg, points), points), fam)
+        seed_timers["sweep"], seed_compile["sweep"] = program_timer(seed_programs["sweep"], k_seeds,
+                                                                    with_eval_compile=False)
+    if seed_timers:
+        phase("seeds_compile")
+    # The rows of several runs are timed in the last `seed_repeats` rounds only, after the
+    # others, so that the rounds' first calls keep their place beside Brax's epochs.
+    timers.update({f"seeds {n}" if n != "sweep" else "sweep": in_last_rounds(call, repeats, seed_repeats)
+                   for n, call in seed_timers.items()})
+
     # With the peer, its epochs are the rounds: after each, one call of every timer, our programs
-    # first (the pairs of Brax's epoch). One set of calls then gives both the efficiency and the
-    # peer ratios; rounds of their own cost 7.5 of the full bench's 45 minutes on a Zen 1.
+    # first (the pairs of Brax's epoch). One set of calls then gives the efficiency, the peer
+    # ratios and the seeds rows; rounds of their own cost 7.5 of the full bench's 45 minutes on a
+    # Zen 1 (at 1baafd2), and the seeds rows' 1-seed calls 1.5 of 36 (at cd9e5bc).
+    order = sorted(timers, key=lambda name: (not name.startswith("program"), name.startswith(("seeds", "sweep"))))
     if peer and cfg.algo != "sac":
         peer_rec = {"skipped": f"Brax's peer is SAC; this bench's algorithm is {cfg.algo}"}
     elif peer:
-        order = sorted(timers, key=lambda name: not name.startswith("program"))
         say(f"  peer: Brax SAC, {repeats} timed epochs, each followed by a round of: " + ", ".join(order) + " ...")
         peer_rec = peer_rates(program, repeats, beside={name: timers[name] for name in order})
         samples = peer_rec["beside_s"]
@@ -172,9 +219,11 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     record["rounds"] = "the peer's timed epochs"
     if "skipped" in peer_rec:
         record["rounds"] = "interleaved"
-        say(f"  {repeats} rounds of: " + ", ".join(timers) + " ...")
-        samples = interleaved(timers, repeats)
+        say(f"  {repeats} rounds of: " + ", ".join(order) + " ...")
+        samples = interleaved({name: timers[name] for name in order}, repeats)
         phase("rounds")
+    seed_samples = {n: samples["program"][-seed_repeats:] if n == 1 else
+                    timed(samples[f"seeds {n}" if n != "sweep" else "sweep"]) for n in seed_programs}
 
     sim = {"env_steps_per_s": k * t / min(samples["simulation"]), "seconds": samples["simulation"],
            "loop_steps": k, "members": t}
@@ -186,36 +235,12 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                       "same_program": schedule_program is None} if cfg.algo == "sac" else None)
     del schedule_program
 
-    # Seeds rows in interleaved rounds too, so per-seed costs are compared at one machine speed.
-    # n > 1 runs time a chunk of K / (2n) loop steps, so that every call costs about half a 1-seed
-    # chunk (at K each, the rows took 17.5 of the full bench's 38 minutes; at K / n, 12 of 45 on a
-    # Zen 1). The per-call cost that the scaling back to K leaves in is ~0.3% of a K / 8 chunk
-    # (experiments/seeds_chunk_length_ab.py), so ~0.6% of the 8 seeds' K / 16.
-    seed_repeats = min(repeats, 3)
-    seed_timers, seed_programs, seed_compile = {1: timers["program"]}, {1: program}, {1: {}}
-    for n in seed_counts:
-        if n > 1:
-            say(f"  compiling the chunk of {n} seeds ({runs_steps(k, n)} loop steps) ...")
-            seed_programs[n] = Program(dataclasses.replace(runs_config(cfg, n), seeds=n), fam)
-            seed_timers[n], seed_compile[n] = program_timer(seed_programs[n], k_seeds, with_eval_compile=False)
-    # A sweep of as many values as a seeds row (up to 4, to keep the bench's time), one seed each:
-    # the same number of runs and loop steps.
-    points = max(n for n in seed_counts if n <= 4)
-    if sweep_row and points > 1:
-        say(f"  compiling the chunk of a {points}-value sweep ({runs_steps(k, points)} loop steps) ...")
-        seed_programs["sweep"] = Program(scale.sweep_config(runs_config(cfg, points), points), fam)
-        seed_timers["sweep"], seed_compile["sweep"] = program_timer(seed_programs["sweep"], k_seeds,
-                                                                    with_eval_compile=False)
-    phase("seeds_compile")
-    say(f"  {seed_repeats} rounds of seeds " + ", ".join(map(str, seed_timers)) + " ...")
-    seed_samples = interleaved(seed_timers, seed_repeats)
-    phase("seeds_rounds")
     seeds = []
     for n in seed_counts:
         seeds.append({**per_k(program_rates(seed_programs[n], seed_samples[n]), seed_samples[n], k),
                       **seed_compile[n]})
     sweep_rec = None
-    if "sweep" in seed_timers:
+    if "sweep" in seed_programs:
         sweep_rec = {**per_k(program_rates(seed_programs["sweep"], seed_samples["sweep"]), seed_samples["sweep"], k),
                      **seed_compile["sweep"], "sweep": seed_programs["sweep"].config.sweep,
                      "over_seeds": [a / b for a, b in zip(seed_samples["sweep"], seed_samples[points])]}
@@ -223,8 +248,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     devices = {"skipped": "--quick"} if quick else None
     if devices is None:
         say("  devices 1 and 2 on forced host devices (a subprocess) ...")
-        devices = scale.devices_rows(runs_config(cfg, 2), seed_repeats)
+        devices = scale.devices_rows(runs_config(cfg, 2), seed_repeats, shared=devices_chunk)
         phase("devices")
+    del devices_chunk
 
     # -- derived ----------------------------------------------------------------------------------
     # Ratios within a round (or an epoch pair), then their median: the drift cancels.

@@ -47,6 +47,23 @@ def interleaved(timers: dict[str, Timer], rounds: int) -> dict[str, list[float]]
     return samples
 
 
+def in_last_rounds(call: Timer, rounds: int, last: int) -> Callable[[], float | None]:
+    """`call` in the last `last` of `rounds` rounds only: before them, no call and None (a
+    costly row timed in fewer rounds than the others, beside the same calls of theirs)."""
+    made = [0]
+
+    def maybe() -> float | None:
+        made[0] += 1
+        return call() if made[0] > rounds - last else None
+
+    return maybe
+
+
+def timed(samples: list[float | None]) -> list[float]:
+    """The seconds of the rounds in which a call was made (`in_last_rounds`)."""
+    return [s for s in samples if s is not None]
+
+
 def median(values) -> float:
     return float(np.median(np.asarray(values, dtype=float))) if len(values) else float("nan")
 
