@@ -187,7 +187,7 @@ def main(argv=None) -> int:
     bench_p.add_argument("--no_peer", action="store_true", help="skip the Brax SAC peer")
     bench_p.add_argument("--repeats", type=int, default=None,
                          help="interleaved rounds of timed calls, with the peer its timed epochs (default: 5, "
-                              "--quick: 2; the seeds rows at most 3)")
+                              "--quick: 2; the seeds and sweep rows in the last 3 of them)")
     bench_p.add_argument("--render", action="store_true",
                          help="the render rows instead: frames/s per family and size, and the frame's share of a "
                               "pixel loop step (writes render.json/.md)")

@@ -108,7 +108,7 @@ def test_every_row_is_measured_and_printed(result):
 def test_targets_are_reported_not_asserted(result):
     record, _, printed = result
     targets = {t["target"]: t["status"] for t in record["targets"]}
-    assert set(targets) == {"efficiency >= 0.85", "program >= 1.2 x peer", "chunk compile <= 60 s",
+    assert set(targets) == {"efficiency >= 0.9", "program >= 1.2 x peer", "chunk compile <= 60 s",
                             "per-seed cost falls with seeds", "program >= 1.2 x peer at the peer's schedule",
                             "a 2-value sweep costs what 2 seeds do (within 15%)"}
     assert all(s in ("PASS", "MISS") for s in targets.values())

@@ -37,8 +37,11 @@ best call.
 - compile: chunk and evaluation compile seconds (`Program.compiled`; no evaluation under --quick).
 - seeds n: total env-steps/s of the chunk with n seeds vmapped, and seconds per seed per K loop
   steps. Each row of n > 1 times chunks of K / 2n loop steps, scaled to K, so every call costs
-  about half a 1-seed chunk; the sweep row is scaled alike. The devices rows (2 runs) time chunks
-  of K / 4 too, and report their ratio unscaled.
+  about half a 1-seed chunk; the sweep row is scaled alike. These rows are timed in the same
+  rounds, after the other calls, in the last min(repeats, 3) of them; the 1-seed row is the
+  program row's calls of those rounds. The devices rows (2 runs) time chunks of K / 4 too, in a
+  subprocess whose 1-device program is the seeds 2 row's compiled chunk, loaded when it lowers to
+  the same program, and report their ratio unscaled.
 
 Other row sets, each instead of these: `--render` (hipjax.bench.render), `--conv`
 (hipjax.bench.conv), `--precision` (hipjax.bench.precision: products, update and program in

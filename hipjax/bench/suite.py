@@ -38,7 +38,8 @@ DEFAULT_OUT = os.path.join("experiments", "results", "bench")
 # Forced host devices are threads of one process on the same cores: no hardware is added.
 DEVICES_NOTE = ("host devices share this machine's {cores} cores, so the ratio says how well two device programs "
                 "use them against one program's own threads, not what more hardware would give")
-TARGETS = {"efficiency": 0.85, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
+# Issue 16's: efficiency >= 0.9 as the median of rounds, >= 1.2x Brax; the compile is this project's.
+TARGETS = {"efficiency": 0.9, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
 PEER_SCHEDULE = {"sac.actor_update_period": 1, "sac.target_update_period": 1, "sac.update_order": "parallel"}
 
 
@@ -343,7 +344,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     per_seed = [rec["seconds_per_seed_median"] for rec in seeds]
     falls = all(b < a for a, b in itertools.pairwise(per_seed))
     record["targets"] = [
-        _target("efficiency >= 0.85", efficiency >= TARGETS["efficiency"], f"{efficiency:.2f}"),
+        _target(f"efficiency >= {TARGETS['efficiency']}", efficiency >= TARGETS["efficiency"], f"{efficiency:.2f}"),
         _target("program >= 1.2 x peer", None if peer_ratio is None else peer_ratio >= TARGETS["peer_ratio"],
                 "peer skipped" if peer_ratio is None else f"{peer_ratio:.2f} x"
                 + f", the program at its config's schedule ({_schedule_text(cfg)})"
