@@ -172,7 +172,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # of a K / 8 chunk (experiments/seeds_chunk_length_ab.py), so ~0.6% of the 8 seeds' K / 16.
     # The 1-seed row is the program row's own calls.
     seed_repeats = min(repeats, 3)
+    row_name = lambda n: "sweep" if n == "sweep" else f"seeds {n}"
     seed_programs, seed_compile, seed_timers = {1: program}, {1: {}}, {}
+    with_devices = not quick
     devices_chunk = None                # the seeds 2 row's chunk, loaded by the devices rows' 1 device
     for n in seed_counts:
         if n > 1:
@@ -180,7 +182,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             seed_programs[n] = Program(dataclasses.replace(runs_config(cfg, n), seeds=n), fam)
             state = seed_programs[n].init(k_seeds)
             lowered, chunk, seconds = compile_chunk(seed_programs[n], state)
-            if n == 2 and not quick:
+            if n == 2 and with_devices:
                 devices_chunk = scale.SharedChunk.of(lowered, chunk)
             seed_timers[n], _ = program_timer(seed_programs[n], k_seeds, with_eval_compile=False, state=state,
                                               chunk=chunk)
@@ -198,8 +200,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         phase("seeds_compile")
     # The rows of several runs are timed in the last `seed_repeats` rounds only, after the
     # others, so that the rounds' first calls keep their place beside Brax's epochs.
-    timers.update({f"seeds {n}" if n != "sweep" else "sweep": in_last_rounds(call, repeats, seed_repeats)
-                   for n, call in seed_timers.items()})
+    timers.update({row_name(n): in_last_rounds(call, repeats, seed_repeats) for n, call in seed_timers.items()})
 
     # With the peer, its epochs are the rounds: after each, one call of every timer, our programs
     # first (the pairs of Brax's epoch). One set of calls then gives the efficiency, the peer
@@ -223,8 +224,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         say(f"  {repeats} rounds of: " + ", ".join(order) + " ...")
         samples = interleaved({name: timers[name] for name in order}, repeats)
         phase("rounds")
-    seed_samples = {n: samples["program"][-seed_repeats:] if n == 1 else
-                    timed(samples[f"seeds {n}" if n != "sweep" else "sweep"]) for n in seed_programs}
+    seed_samples = {n: samples["program"][-seed_repeats:] if n == 1 else timed(samples[row_name(n)])
+                    for n in seed_programs}
 
     sim = {"env_steps_per_s": k * t / min(samples["simulation"]), "seconds": samples["simulation"],
            "loop_steps": k, "members": t}
@@ -246,8 +247,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                      **seed_compile["sweep"], "sweep": seed_programs["sweep"].config.sweep,
                      "over_seeds": [a / b for a, b in zip(seed_samples["sweep"], seed_samples[points])]}
     del timers, seed_timers, seed_programs
-    devices = {"skipped": "--quick"} if quick else None
-    if devices is None:
+    devices = None if with_devices else {"skipped": "--quick"}
+    if with_devices:
         say("  devices 1 and 2 on forced host devices (a subprocess) ...")
         devices = scale.devices_rows(runs_config(cfg, 2), seed_repeats, shared=devices_chunk)
         phase("devices")
