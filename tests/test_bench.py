@@ -136,7 +136,7 @@ def test_json_and_markdown_are_written(result):
 
 
 @pytest.mark.slow
-def test_without_the_peer_rounds_are_interleaved_and_the_devices_rows_load_the_seeds_chunk(tmp_path):
+def test_without_the_peer_rounds_are_interleaved_and_the_devices_rows_load_the_seeds_chunk():
     """The bench outside --quick and without Brax, at the paper's schedule: a second program for
     the peer-schedule row, the evaluation compiled, and the devices subprocess, whose 1-device
     program is the seeds 2 row's compiled chunk, loaded, not compiled again."""
@@ -171,6 +171,20 @@ def test_the_peer_schedule_program_starts_from_the_programs_init():
     assert jax.tree.structure(ours) == jax.tree.structure(theirs)
     for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_shared_chunk_loads_only_into_the_program_it_was_compiled_from():
+    from hipjax.bench.scale import SharedChunk
+
+    f = jax.jit(lambda s: {"x": s["x"] * 2.0 + 1.0})
+    state = {"x": jnp.arange(3.0)}
+    lowered = f.lower(state)
+    shared = SharedChunk.of(lowered, lowered.compile())
+    loaded = shared.load_if_same(f.lower(state), jax.devices()[0])
+    np.testing.assert_array_equal(np.asarray(loaded(state)["x"]), [1.0, 3.0, 5.0])
+    other = jax.jit(lambda s: {"x": s["x"] * 3.0 + 1.0}).lower(state)
+    assert shared.load_if_same(other, jax.devices()[0]) is None
+    assert shared.load_if_same(f.lower({"x": jnp.arange(4.0)}), jax.devices()[0]) is None     # another shape
 
 
 def test_the_peer_schedule_row_changes_what_brax_does_differently():

@@ -96,9 +96,12 @@ def _devices_main(config_json: str, repeats: int, shared: SharedChunk | None = N
         if d == 1 and shared is not None:
             lowered = program.train_chunk.lower(state)
             t0 = time.perf_counter()
-            chunk = shared.load_if_same(lowered, jax.devices()[0])
-            chunk_1 = (f"the seeds 2 row's, loaded in {time.perf_counter() - t0:.1f} s (the same program)"
-                       if chunk is not None else "compiled here: the seeds 2 row's lowered to another program")
+            try:
+                chunk = shared.load_if_same(lowered, jax.devices()[0])
+                chunk_1 = (f"the seeds 2 row's, loaded in {time.perf_counter() - t0:.1f} s (the same program)"
+                           if chunk is not None else "compiled here: the seeds 2 row's lowered to another program")
+            except Exception as e:        # an executable this jaxlib cannot load: compile it instead
+                chunk_1 = f"compiled here: loading the seeds 2 row's failed ({type(e).__name__}: {e})"[:300]
         if chunk is None:
             _, chunk, compiles[d] = compile_chunk(program, state)
         timers[d], _ = program_timer(program, key, with_eval_compile=False, state=state, chunk=chunk)
