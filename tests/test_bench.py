@@ -139,22 +139,26 @@ def test_json_and_markdown_are_written(result):
 def test_without_the_peer_rounds_are_interleaved_and_the_devices_rows_load_the_seeds_chunk():
     """The bench outside --quick and without Brax, at the paper's schedule: a second program for
     the peer-schedule row, the evaluation compiled, and the devices subprocess, whose 1-device
-    program is the seeds 2 row's compiled chunk, loaded, not compiled again."""
-    record = bench.run(PAPER, steps=20, peer=False, repeats=1, seed_counts=(1, 2), sweep_row=False, out_dir=None,
+    program is the seeds 2 row's compiled chunk, loaded, not compiled again. 4 rounds: the rows of
+    several runs are timed in the last 3."""
+    record = bench.run(PAPER, steps=20, peer=False, repeats=4, seed_counts=(1, 2), sweep_row=False, out_dir=None,
                        log=None)
     rows, phases = record["rows"], record["phase_wall_s"]
     assert record["rounds"] == "interleaved" and "rounds" in phases and "peer" not in phases
     assert rows["peer"] == {"skipped": "--no_peer"} and rows["peer_ratio"]["program_pairs"] == []
     schedule = rows["program_peer_schedule"]
     assert not schedule["same_program"] and schedule["changes"] == bench.suite.PEER_SCHEDULE
-    assert len(schedule["seconds"]) == len(rows["program"]["seconds"]) == 1
+    assert len(schedule["seconds"]) == len(rows["program"]["seconds"]) == 4
     assert rows["compile"]["evaluation_s"] > 0
-    assert rows["seeds"][0]["seconds"] == rows["program"]["seconds"] and len(rows["seeds"][1]["seconds"]) == 1
+    assert record["seed_rounds"] == 3 and len(rows["seeds"][1]["seconds"]) == 3
+    assert rows["seeds"][0]["seconds"] == rows["program"]["seconds"][-3:]
+    assert all(s > 0 for s in rows["seeds"][1]["seconds"])
     devices = rows["devices"]
     assert devices["chunk_1_device"].startswith("the seeds 2 row's, loaded"), devices
     assert devices["compile_chunk_s"]["1"] is None and devices["compile_chunk_s"]["2"] > 0
     assert devices["loop_steps"] == rows["seeds"][1]["loop_steps"] == 5 and devices["devices"] == 2
     assert devices["ratios"] == [a / b for a, b in zip(devices["seconds"]["1"], devices["seconds"]["2"])]
+    assert len(devices["ratios"]) == 3
     assert "speed, devices 2 / 1" in [r["name"] for r in record["table"]]
 
 

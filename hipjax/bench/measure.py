@@ -211,10 +211,10 @@ def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, 
             "rows": rows, "precision": precision, "shapes": per_shape}
 
 
-def compile_chunk(program: Program, state) -> tuple[jax.stages.Lowered, jax.stages.Compiled, float]:
-    """The training chunk lowered for `state` and compiled ahead of time with its own XLA
-    options, and the compile's seconds."""
-    lowered = program.train_chunk.lower(state)
+def compile_chunk(program: Program, state, lowered=None) -> tuple[jax.stages.Lowered, jax.stages.Compiled, float]:
+    """The training chunk lowered for `state` (or `lowered`, lowered already) and compiled ahead of
+    time with its own XLA options, and the compile's seconds."""
+    lowered = program.train_chunk.lower(state) if lowered is None else lowered
     t0 = time.perf_counter()
     chunk = lowered.compile(compiler_options=program.chunk_compiler_options())
     return lowered, chunk, time.perf_counter() - t0

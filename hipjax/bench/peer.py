@@ -93,8 +93,9 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
     each timed epoch, Brax's progress callback times one call of each `beside` timer, in order, so
     that every timed Brax epoch has the first of them right after it, under the same machine speed;
     Brax's epoch clock excludes the callback. The calls after the compile epoch would pair with
-    nothing, so they are not made. `points` records each callback: its step, Brax's clock, whether
-    the metrics held an evaluation's (never: `_brax_without_evaluation`), and the calls made."""
+    nothing, so they are not made. A timer may make no call in a round and return None
+    (`timing.in_last_rounds`). `points` records each callback: its step, Brax's clock, whether the
+    metrics held an evaluation's (never: `_brax_without_evaluation`), and the calls made."""
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac_train
     from mujoco_playground._src import wrapper
@@ -143,7 +144,7 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
     best = max(rates)
     return {"env_steps_per_s": best, "updates_per_s": best / t * s["grad_updates_per_step"],
             "seconds": seconds, "agent_steps_per_epoch": steps,
-            # beside_s[name][i]: the call timed right after the epoch of seconds[i]
+            # beside_s[name][i]: the call timed right after the epoch of seconds[i] (None: no call)
             "beside_s": {name: [p["beside_s"][name] for p in trained[1:]] for name in beside},
             "evaluations": "left out: Brax's training clock excludes them", "points": points,
             "brax_sps_over_action_repeat": [p["sps"] / ar for p in trained[1:]],

@@ -68,11 +68,12 @@ def markdown(record: dict) -> str:
              f"{record['updates_per_loop_step']} update(s) per loop step; {record['statistic']}, "
              f"{record['repeats']} repeats after a warm-up call (compile excluded); the rows of n runs (seeds, "
              f"sweep, devices) time chunks of K / 2n loop steps (n > 1); the seeds and sweep rows in the last "
-             f"{min(record['repeats'], 3)} rounds, after the other calls (the 1-seed row: the program's calls "
+             f"{record['seed_rounds']} rounds, after the other calls (the 1-seed row: the program's calls "
              "there)"
              + ("" if "skipped" in (record["rows"].get("devices") or {"skipped": ""})
                 else "; the devices rows in rounds of their own, in a subprocess")
-             + ("; the rounds are the peer's timed epochs, each followed by one call of every timer"
+             + ("; the rounds are the peer's timed epochs, each followed by one call of every timer (of the seeds "
+                "and sweep rows in those last rounds only)"
                 if record.get("rounds") == "the peer's timed epochs" else ""),
              "", "```", record["command"], "```", "",
              "| row | value | unit | detail |", "|---|---:|---|---|"]

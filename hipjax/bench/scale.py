@@ -103,7 +103,7 @@ def _devices_main(config_json: str, repeats: int, shared: SharedChunk | None = N
             except Exception as e:        # an executable this jaxlib cannot load: compile it instead
                 chunk_1 = f"compiled here: loading the seeds 2 row's failed ({type(e).__name__}: {e})"[:300]
         if chunk is None:
-            _, chunk, compiles[d] = compile_chunk(program, state)
+            _, chunk, compiles[d] = compile_chunk(program, state, lowered)
         timers[d], _ = program_timer(program, key, with_eval_compile=False, state=state, chunk=chunk)
         del state, lowered, chunk
     samples = interleaved(timers, repeats)

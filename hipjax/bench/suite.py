@@ -34,6 +34,7 @@ from hipjax.program import Program
 SEED_COUNTS = (1, 2, 4, 8)
 QUICK_SEED_COUNTS = (1, 2)
 QUICK_STEPS = 250          # --quick's K unless --steps is given: a quarter of the rounds' time
+SEED_ROUNDS = 3            # the last rounds (of `repeats`) that time the rows of several runs
 DEFAULT_OUT = os.path.join("experiments", "results", "bench")
 # Forced host devices are threads of one process on the same cores: no hardware is added.
 DEVICES_NOTE = ("host devices share this machine's {cores} cores, so the ratio says how well two device programs "
@@ -137,11 +138,14 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         + (" and evaluation" if with_eval_compile else "") + ") ...")
     # One init serves three rows: the simulation starts from its run 0's members (their reset is
     # compiled once), and the peer-schedule program from a copy of it (its init is the same
-    # function of the same key: the schedule is not in the state).
+    # function of the same key: the schedule is not in the state). Both in one jit: eagerly, leaf
+    # by leaf, they compiled 186 tiny programs (2.8 s against 0.4 s, walker_run_v1). The copy is
+    # an op of its own, so its buffers are new: the program's chunk donates `init`.
     init = program.init(k_prog)
-    sim_start = jax.tree.map(lambda x: x[0], init.seeds.env)
     schedule_program, peer_changes = peer_schedule_program(program), peer_schedule_changes(cfg)
-    schedule_init = None if schedule_program is None else jax.tree.map(jnp.copy, init)
+    copy = schedule_program is not None
+    sim_start, schedule_init = jax.jit(lambda s: (jax.tree.map(lambda x: x[0], s.seeds.env),
+                                                  jax.tree.map(jnp.copy, s) if copy else None))(init)
     timers = {"simulation": simulation_timer(program, k, k_sim, state=sim_start)}
     phase("compile_simulation")
     timers["update"], upd_info = update_timer(program, k * u, k_upd)
@@ -158,7 +162,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         timers["program, peer schedule"], _ = program_timer(schedule_program, k_prog, with_eval_compile=False,
                                                             state=schedule_init)
         phase("compile_peer_schedule")
-    del init, schedule_init
+    del init, schedule_init, sim_start
 
     shape = upd_info.pop("kernel_shapes")
     say("  matmul ceiling ...")
@@ -171,7 +175,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # K / n, 12 of 45 on a Zen 1). The per-call cost that the scaling back to K leaves in is ~0.3%
     # of a K / 8 chunk (experiments/seeds_chunk_length_ab.py), so ~0.6% of the 8 seeds' K / 16.
     # The 1-seed row is the program row's own calls.
-    seed_repeats = min(repeats, 3)
+    seed_repeats = min(repeats, SEED_ROUNDS)
+    record["seed_rounds"] = seed_repeats
     row_name = lambda n: "sweep" if n == "sweep" else f"seeds {n}"
     seed_programs, seed_compile, seed_timers = {1: program}, {1: {}}, {}
     with_devices = not quick
@@ -183,7 +188,10 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
             state = seed_programs[n].init(k_seeds)
             lowered, chunk, seconds = compile_chunk(seed_programs[n], state)
             if n == 2 and with_devices:
-                devices_chunk = scale.SharedChunk.of(lowered, chunk)
+                try:
+                    devices_chunk = scale.SharedChunk.of(lowered, chunk)
+                except Exception as e:     # not serialisable here: the devices subprocess compiles its own
+                    say(f"  (the devices rows will compile their 1-device chunk: {type(e).__name__}: {e})")
             seed_timers[n], _ = program_timer(seed_programs[n], k_seeds, with_eval_compile=False, state=state,
                                               chunk=chunk)
             seed_compile[n] = {"compile_chunk_s": seconds}
@@ -198,8 +206,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                                                                     with_eval_compile=False)
     if seed_timers:
         phase("seeds_compile")
-    # The rows of several runs are timed in the last `seed_repeats` rounds only, after the
-    # others, so that the rounds' first calls keep their place beside Brax's epochs.
+    # The rows of several runs are timed in the last `seed_repeats` rounds only (None before),
+    # after the others, so that the rounds' first calls keep their place beside Brax's epochs.
+    # Their 1-seed row's calls therefore come first in a round and theirs last.
     timers.update({row_name(n): in_last_rounds(call, repeats, seed_repeats) for n, call in seed_timers.items()})
 
     # With the peer, its epochs are the rounds: after each, one call of every timer, our programs
