@@ -215,7 +215,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # first (the pairs of Brax's epoch). One set of calls then gives the efficiency, the peer
     # ratios and the seeds rows; rounds of their own cost 7.5 of the full bench's 45 minutes on a
     # Zen 1 (at 1baafd2), and the seeds rows' 1-seed calls 1.5 of 36 (at cd9e5bc).
-    order = sorted(timers, key=lambda name: (not name.startswith("program"), name.startswith(("seeds", "sweep"))))
+    order = sorted(timers, key=lambda name: not name.startswith("program"))     # stable: the seeds rows stay last
     if peer and cfg.algo != "sac":
         peer_rec = {"skipped": f"Brax's peer is SAC; this bench's algorithm is {cfg.algo}"}
     elif peer:
