@@ -70,8 +70,13 @@ def test_every_row_is_measured_and_printed(result):
     # The rows of several runs in the same rounds (all of --quick's 2); the 1-seed row is the program's calls.
     assert rows["seeds"][1]["seconds"] == beside["seeds 2"] and rows["sweep"]["seconds"] == beside["sweep"]
     assert rows["seeds"][0]["seconds"] == beside["program"]
-    assert rows["efficiency"]["per_round"] == [(s + u) / p for s, u, p in
-                                               zip(beside["simulation"], beside["update"], beside["program"])]
+    # The ceilings time K / 2 loop steps a call (TINY is at Brax's schedule: a period of 1 step),
+    # scaled back to K in the efficiency.
+    assert rows["simulation_ceiling"]["loop_steps"] == rows["update_ceiling"]["loop_steps"] == 10
+    assert rows["update_ceiling"]["updates"] == 10 * record["updates_per_loop_step"]
+    assert rows["efficiency"]["per_round"] == pytest.approx([(s + u) * 2 / p for s, u, p in
+                                                             zip(beside["simulation"], beside["update"],
+                                                                 beside["program"])])
     pairs = rows["peer_ratio"]["program_pairs"]
     assert pairs == [80 / ours / (80 / theirs) for ours, theirs in zip(beside["program"], peer["seconds"])]
     assert rows["peer_ratio"]["peer_schedule_pairs"] == pairs                 # TINY is at Brax's schedule
@@ -150,6 +155,7 @@ def test_without_the_peer_rounds_are_interleaved_and_the_devices_rows_load_the_s
     assert not schedule["same_program"] and schedule["changes"] == bench.suite.PEER_SCHEDULE
     assert len(schedule["seconds"]) == len(rows["program"]["seconds"]) == 4
     assert rows["compile"]["evaluation_s"] > 0
+    assert rows["simulation_ceiling"]["loop_steps"] == rows["update_ceiling"]["loop_steps"] == 10    # K / 2
     assert record["seed_rounds"] == 3 and len(rows["seeds"][1]["seconds"]) == 3
     assert rows["seeds"][0]["seconds"] == rows["program"]["seconds"][-3:]
     assert all(s > 0 for s in rows["seeds"][1]["seconds"])
@@ -223,6 +229,17 @@ def test_rows_of_n_runs_time_k_over_2n_loop_steps_and_scale_back_to_k():
     scaled = per_k(rates, [3.0, 1.0, 2.0], 1000)      # seconds per call of 4 runs x 250 loop steps
     assert scaled["seconds_per_seed"] == pytest.approx(1.0 / 4 * 4)
     assert scaled["seconds_per_seed_median"] == pytest.approx(2.0 / 4 * 4)
+
+
+def test_the_ceilings_time_half_a_chunk_only_where_it_holds_whole_schedule_periods():
+    from hipjax.bench.suite import ceiling_steps
+
+    assert ceiling_steps(1000, 2) == 500 and ceiling_steps(20, 1) == 10 and ceiling_steps(250, 1) == 125
+    # 125 loop steps would hold 62.5 periods of 2: every actor step's share would differ from K's.
+    assert ceiling_steps(250, 2) == 250 and ceiling_steps(1000, 6) == 1000 and ceiling_steps(1200, 6) == 600
+    assert ceiling_steps(1, 1) == 1
+    assert bench.suite.schedule_period(hipjax.replace(
+        hipjax.Config(), **{"sac.actor_update_period": 2, "sac.target_update_period": 3})) == 6
 
 
 def test_bench_config_makes_every_timed_chunk_all_updates():

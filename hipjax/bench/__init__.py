@@ -17,16 +17,17 @@ reports the median over rounds (or epoch pairs) of the per-round ratio; a rate r
 best call.
 
 - simulation ceiling: the batched family step of the training members alone, random actions,
-  K steps in one jitted `lax.scan`.
+  K / 2 steps in one jitted `lax.scan` (K where K / 2 is not a whole number of the actor/target
+  schedule's periods; `suite.ceiling_steps`).
 - update ceiling: `program.algo.update` alone, on a fixed random batch of the shape the
-  program passes ([T, B] for update="joint", [1, B] for "per_task"), K * updates-per-loop-step
-  updates in one scan.
+  program passes ([T, B] for update="joint", [1, B] for "per_task"), K / 2 * updates-per-loop-step
+  updates in one scan (the same loop steps as the simulation ceiling).
 - matmul ceiling: float32 GFLOP/s of jitted [N, in] @ [in, out] matmuls for every Dense kernel
   shape of the agent (N = the update's rows), combined weighted by each shape's FLOPs; the
   update's FLOPs from XLA's cost analysis, and achieved update GFLOP/s over that ceiling.
 - program: `program.train_chunk` (compiled ahead of time), loop steps * T / s and updates/s.
-- efficiency: (simulation seconds + update seconds) / program seconds for the same work, per
-  round.
+- efficiency: (simulation seconds + update seconds) / program seconds for the same work (the
+  ceilings' seconds scaled to K loop steps), per round.
 - peer: Brax's SAC on the same family (Playground's domain-randomisation wrapper holding our
   stacked training-member model), same envs, batch rows, updates per env step, widths, action
   repeat and episode length; program/peer per pair of a Brax epoch and the chunk right after it.

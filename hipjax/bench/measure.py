@@ -120,12 +120,17 @@ def simulation_timer(program: Program, k: int, key, state=None) -> Timer:
     return timer(run, (state, k_run))
 
 
+def schedule_period(cfg: Config) -> int:
+    """The loop steps after which the actor/target schedule repeats."""
+    return math.lcm(cfg.sac.actor_update_period, cfg.sac.target_update_period)
+
+
 def schedule_flops(algo, cfg: Config, agent, batch, key) -> tuple[float | None, str, list]:
     """XLA's FLOPs of one update, averaged over the periodic actor/target schedule. With the
     loop step traced, cost analysis counts each cond's larger branch (an actor step on every
     update); with it a constant, XLA drops the branch not taken, so each step of one period
     is compiled and counted on its own. Returns (mean, how, the count of each loop step)."""
-    period = math.lcm(cfg.sac.actor_update_period, cfg.sac.target_update_period)
+    period = schedule_period(cfg)
     if period > 8:
         traced = _flops(jax.jit(algo.update).lower(agent, batch, key, jnp.int32(0)).compile())
         return traced, "XLA, every cond's larger branch", []

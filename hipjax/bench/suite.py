@@ -21,6 +21,7 @@ from hipjax.bench.measure import (
     matmul_ceiling,
     program_rates,
     program_timer,
+    schedule_period,
     simulation_timer,
     update_timer,
     updates_per_loop_step,
@@ -62,6 +63,15 @@ def _schedule_text(cfg: Config) -> str:
     s = cfg.sac
     return (f"actor every {s.actor_update_period} and target every {s.target_update_period} loop step(s), "
             f"{s.update_order}")
+
+
+def ceiling_steps(k: int, period: int) -> int:
+    """The loop steps of a ceiling call: K / 2, scaled back to K in the efficiency (~1 minute of
+    the full bench; per step, K / 2 cost what K did to within the rounds' noise, medians 1.03 and
+    1.01, experiments/ceiling_length_ab.py), or K where K / 2 would not be a whole number of the
+    actor/target schedule's `period`s, so that each step of the period comes as often as in the
+    program's chunk."""
+    return k // 2 if k % 2 == 0 and (k // 2) % period == 0 else k
 
 
 def runs_steps(k: int, runs: int) -> int:
@@ -119,6 +129,7 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         raise ValueError("bench: `program` was built from another config; build it from bench_config(config, steps)")
     fam = program.family
     k, t = cfg.chunk_steps, len(program.train_members)
+    kc = ceiling_steps(k, schedule_period(cfg))
     u = updates_per_loop_step(cfg, t)
     key = jax.random.PRNGKey(cfg.seed)
     k_sim, k_upd, k_mm, k_prog, k_seeds = jax.random.split(key, 5)
@@ -146,9 +157,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     copy = schedule_program is not None
     sim_start, schedule_init = jax.jit(lambda s: (jax.tree.map(lambda x: x[0], s.seeds.env),
                                                   jax.tree.map(jnp.copy, s) if copy else None))(init)
-    timers = {"simulation": simulation_timer(program, k, k_sim, state=sim_start)}
+    timers = {"simulation": simulation_timer(program, kc, k_sim, state=sim_start)}
     phase("compile_simulation")
-    timers["update"], upd_info = update_timer(program, k * u, k_upd)
+    timers["update"], upd_info = update_timer(program, kc * u, k_upd)
     phase("compile_update")
     timers["program"], compile_times = program_timer(program, k_prog, with_eval_compile=with_eval_compile,
                                                      state=init)
@@ -236,9 +247,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     seed_samples = {n: samples["program"][-seed_repeats:] if n == 1 else timed(samples[row_name(n)])
                     for n in seed_programs}
 
-    sim = {"env_steps_per_s": k * t / min(samples["simulation"]), "seconds": samples["simulation"],
-           "loop_steps": k, "members": t}
-    upd = {"updates_per_s": k * u / min(samples["update"]), "seconds": samples["update"], **upd_info,
+    sim = {"env_steps_per_s": kc * t / min(samples["simulation"]), "seconds": samples["simulation"],
+           "loop_steps": kc, "members": t}
+    upd = {"updates_per_s": kc * u / min(samples["update"]), "seconds": samples["update"], "loop_steps": kc, **upd_info,
            "kernel_shapes": [{"in": a, "out": b, "count": c} for (a, b), c in sorted(shape.items())]}
     prog = {**program_rates(program, samples["program"]), **compile_times}
     schedule_row = "program" if schedule_program is None else "program, peer schedule"
@@ -264,10 +275,12 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     del devices_chunk
 
     # -- derived ----------------------------------------------------------------------------------
-    # Ratios within a round (or an epoch pair), then their median: the drift cancels.
-    per_round = [(a + b) / c for a, b, c in zip(samples["simulation"], samples["update"], samples["program"])]
+    # Ratios within a round (or an epoch pair), then their median: the drift cancels. The
+    # ceilings' calls of kc loop steps are scaled to the program's K.
+    to_k = k / kc
+    per_round = [(a + b) * to_k / c for a, b, c in zip(samples["simulation"], samples["update"], samples["program"])]
     efficiency = median(per_round)
-    predicted = min(samples["simulation"]) + min(samples["update"])
+    predicted = (min(samples["simulation"]) + min(samples["update"])) * to_k
     flops = upd["flops_per_update"]
     achieved = flops * upd["updates_per_s"] / 1e9 if flops else None
     mm_ratio = achieved / mm["gflops"] if achieved else None
@@ -294,9 +307,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
 
     table = [
         _row("simulation ceiling", sim["env_steps_per_s"], "env-steps/s",
-             f"family step of {t} members alone, random actions, {k} steps in a scan"),
+             f"family step of {t} members alone, random actions, {kc} steps in a scan"),
         _row("update ceiling", upd["updates_per_s"], "updates/s",
-             f"algo.update alone on a random batch {upd['batch_shape']}, {k * u} in a scan"),
+             f"algo.update alone on a random batch {upd['batch_shape']}, {kc * u} in a scan"),
         _row("matmul ceiling", mm["gflops"], "GFLOP/s",
              f"{mm['precision']} [{rows_n}, in]@[in, out] over {len(mm['shapes'])} kernel shape(s) "
              f"(peak {_fmt(mm['peak_gflops'], 'GFLOP/s')}); "
@@ -305,8 +318,9 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         _row("program", prog["env_steps_per_s"], "env-steps/s",
              f"train_chunk, {prog['updates_per_s']:.4g} updates/s ({k} loop steps x {t} members, 1 seed)"),
         _row("efficiency", efficiency, "x",
-             f"(simulation + update s) / program s, median of {len(per_round)} rounds ({_span(per_round)}); "
-             f"best calls: {predicted:.3g} s / {min(samples['program']):.3g} s per chunk"),
+             f"(simulation + update s{f' x {to_k:g}' if kc != k else ''}) / program s, median of {len(per_round)} "
+             f"rounds ({_span(per_round)}); best calls: {predicted:.3g} s / {min(samples['program']):.3g} s per "
+             f"{k} loop steps"),
         _row("peer", peer_rate, "env-steps/s",
              peer_rec["skipped"] if "skipped" in peer_rec else
              f"Brax {record['machine']['brax']} SAC, {peer_rec['settings']['num_envs']} envs, batch "
