@@ -178,8 +178,8 @@ def main(argv=None) -> int:
                              help="time the program against its ceilings and Brax's SAC (one table, JSON + markdown "
                                   "under experiments/results/bench)")
     _add_train_args(bench_p, defaults, preset, resume=False, helps={
-        "steps": "loop steps K of the program row's timed call, the bench's chunk (default: the config's chunk_steps; "
-                 "--quick: 250); the rows of n > 1 runs time K / 2n",
+        "steps": "loop steps K of the program row's timed call, the bench's chunk (default 500; --quick: 250); "
+                 "the rows of n > 1 runs time K / 2n",
         "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8 (n > 1 seeds at K / 2n loop steps)"})
     bench_p.add_argument("--quick", action="store_true",
                          help="2 repeats, K = 250 loop steps, seeds rows 1 and 2, no sweep or devices rows, no "

@@ -242,6 +242,13 @@ def test_the_ceilings_time_half_a_chunk_only_where_it_holds_whole_schedule_perio
         hipjax.Config(), **{"sac.actor_update_period": 2, "sac.target_update_period": 3})) == 6
 
 
+def test_the_bench_defaults_to_k_500_and_quick_to_250():
+    from hipjax.bench.suite import bench_steps
+
+    assert (bench_steps(None, False), bench_steps(None, True), bench_steps(80, True), bench_steps(80, False)) == \
+        (500, 250, 80, 80)
+
+
 def test_bench_config_makes_every_timed_chunk_all_updates():
     cfg = bench.bench_config(hipjax.Config(), 50)
     assert (cfg.chunk_steps, cfg.seeds, cfg.eval_every) == (50, 1, 50)

@@ -2,7 +2,7 @@
 
     python -m hipjax bench --env walker_run_v1 --algo sac [--steps N] [--quick] [--no_peer]
 
-K = the loop steps of one measurement (`--steps`, default the config's chunk_steps); the
+K = the loop steps of one measurement (`--steps`, default 500; `--quick` 250); the
 program is built with chunk_steps = K, one seed (the `seeds` rows cover 1, 2, 4, 8 seeds) and
 a warm-up of at most K/2 loop steps, so every chunk after the first is all updates. The rows
 that train n > 1 runs at once (seeds, sweep, devices) time chunks of K / 2n loop steps instead. Every

@@ -34,7 +34,12 @@ from hipjax.program import Program
 
 SEED_COUNTS = (1, 2, 4, 8)
 QUICK_SEED_COUNTS = (1, 2)
-QUICK_STEPS = 250          # --quick's K unless --steps is given: a quarter of the rounds' time
+# The bench's K unless --steps: in one hour's 8 alternating rounds, K = 500's efficiency spread no
+# wider than K = 1000's (IQR 0.16 against 0.30 of the median, experiments/round_length_ab.py), and
+# the full bench took 28 minutes against 39 in the slowest hour met (experiments/results/README.md,
+# Speed sections 27 and 28).
+FULL_STEPS = 500
+QUICK_STEPS = 250          # --quick's K unless --steps is given: half the full rounds' time
 SEED_ROUNDS = 3            # the last rounds (of `repeats`) that time the rows of several runs
 DEFAULT_OUT = os.path.join("experiments", "results", "bench")
 # Forced host devices are threads of one process on the same cores: no hardware is added.
@@ -63,6 +68,11 @@ def _schedule_text(cfg: Config) -> str:
     s = cfg.sac
     return (f"actor every {s.actor_update_period} and target every {s.target_update_period} loop step(s), "
             f"{s.update_order}")
+
+
+def bench_steps(steps: int | None, quick: bool) -> int | None:
+    """K: `--steps`, else --quick's or the full bench's default."""
+    return steps or (QUICK_STEPS if quick else FULL_STEPS)
 
 
 def ceiling_steps(k: int, period: int) -> int:
@@ -99,12 +109,12 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         sweep_row: bool | None = None, log: Callable[[str], None] | None = print) -> dict:
     """Runs every row in this process and returns the record (also written under `out_dir`
     as <env>-<algo>.json/.md unless out_dir is None). `program` may be a Program built with
-    `bench_config(config, steps or QUICK_STEPS)` (`--quick`; else `steps`) to reuse its family.
+    `bench_config(config, bench_steps(steps, quick))` to reuse its family.
     `quick` is 2 rounds at K = QUICK_STEPS (unless `steps`), seeds rows 1 and 2, no sweep or
     devices rows, and no evaluation compile; `sweep_row` overrides whether the sweep row runs."""
     from hipjax import trainer
 
-    cfg = bench_config(config, steps or (QUICK_STEPS if quick else None))
+    cfg = bench_config(config, bench_steps(steps, quick))
     sweep_row = (not quick) if sweep_row is None else sweep_row
     repeats = int(repeats or (2 if quick else 5))
     if repeats < 1:
