@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     c, s = np.linalg.lstsq(a, np.array([y for *_, y in rows]), rcond=None)[0]
     summary = {"median_s": med, "surcharge_s_by_length": surcharge,
                "fit": {"per_loop_step_ms": 1e3 * float(c), "first_call_surcharge_s": float(s)},
-               "pairs_program_over_brax_per_step": {
+               "program_s_over_brax_s_per_step": {
                    n: [(x["seconds"][n] / ks[n]) / (x["brax_s"] / ks["short"]) for x in rounds] for n in programs}}
     record = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]), "machine": timing.machine_info(),
               "env": args.env, "loop_steps": ks, "compiles": compiles, "rounds": rounds, "summary": summary,
