@@ -244,9 +244,12 @@ def test_the_ceilings_time_half_a_chunk_only_where_it_holds_whole_schedule_perio
 
 def test_the_bench_defaults_to_k_500_and_quick_to_250():
     from hipjax.bench.suite import bench_steps
+    from hipjax.config import ConfigError
 
     assert (bench_steps(None, False), bench_steps(None, True), bench_steps(80, True), bench_steps(80, False)) == \
         (500, 250, 80, 80)
+    with pytest.raises(ConfigError, match="--steps must be >= 1, got 0"):
+        bench_steps(0, False)          # not the default in silence
 
 
 def test_bench_config_makes_every_timed_chunk_all_updates():

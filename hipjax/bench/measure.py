@@ -150,15 +150,9 @@ def update_scan(program: Program, n_updates: int, key):
     per_loop_step = updates_per_loop_step(cfg, t)
     k_agent, k_batch, k_run = jax.random.split(key, 3)
     agent = jax.jit(algo.init)(k_agent)
-
-    @jax.jit            # one compile; drawn eagerly, each op compiled its own (~4 s on a Zen 1)
-    def draw(k):
-        batch = random_batch(k, shape, fam.obs_spec, fam.action_size, program.train_members)
-        if algo.random_batch is not None:      # what its update reads beyond the RL batch (PEARL's contexts)
-            batch = algo.random_batch(jax.random.fold_in(k, 1), batch)
-        return batch
-
-    batch = draw(k_batch)
+    batch = random_batch(k_batch, shape, fam.obs_spec, fam.action_size, program.train_members)
+    if algo.random_batch is not None:      # what its update reads beyond the RL batch (PEARL's contexts)
+        batch = algo.random_batch(jax.random.fold_in(k_batch, 1), batch)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def run(carry, batch):
@@ -191,21 +185,15 @@ def matmul_ceiling(shapes: dict[tuple[int, int], int], rows: int, repeats: int, 
     float32, or bf16 inputs accumulated in float32 (`sac.precision`). Combined: total FLOPs /
     total time of one product per kernel occurrence at the measured rates."""
     dtype = {"f32": jnp.float32, "bf16": jnp.bfloat16}[precision]
-    ordered = sorted(shapes.items())
-
-    # All shapes' inputs in one jit: drawn eagerly, each shape's two draws compiled a program of
-    # their own (~8 s of the bench's compiles on a Zen 1, experiments/bench_census.py).
-    @jax.jit
-    def draw(key):
-        out = []
-        for (din, dout), _ in ordered:
-            k_x, k_w, key = jax.random.split(key, 3)
-            out.append((jax.random.normal(k_x, (4, rows, din), jnp.float32).astype(dtype),
-                        (jax.random.normal(k_w, (din, dout), jnp.float32) / math.sqrt(din)).astype(dtype)))
-        return out
-
+    # The inputs from NumPy, seeded by `key`: JAX's draws compile their generator once per draw,
+    # eagerly or in one jit alike (~1 s each, ~9 s for 5 shapes on a Zen 1; experiments/
+    # bench_census.py), and the values do not matter here.
+    data = jax.random.key_data(key) if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+    rng = np.random.default_rng(np.asarray(data, dtype=np.uint32))
     per_shape = []
-    for ((din, dout), count), (xs, w) in zip(ordered, draw(key)):
+    for (din, dout), count in sorted(shapes.items()):
+        xs = jnp.asarray(rng.standard_normal((4, rows, din), dtype=np.float32).astype(dtype))
+        w = jnp.asarray((rng.standard_normal((din, dout), dtype=np.float32) / math.sqrt(din)).astype(dtype))
         flops_one = 2.0 * rows * din * dout
         # Capped for tiny kernels (the tests' width 16), where a call is loop overhead: 2000
         # products still take ~10 ms, and 20 000 made the ceiling 7 s of the bench test.

@@ -36,8 +36,8 @@ SEED_COUNTS = (1, 2, 4, 8)
 QUICK_SEED_COUNTS = (1, 2)
 # The bench's K unless --steps: in one hour's 8 alternating rounds, K = 500's efficiency spread no
 # wider than K = 1000's (IQR 0.16 against 0.30 of the median, experiments/round_length_ab.py), and
-# the full bench took 28 minutes against 39 in the slowest hour met (experiments/results/README.md,
-# Speed sections 27 and 28).
+# the full bench took 26-28 minutes in slow hours against 39 at K = 1000 (experiments/results/
+# README.md, Speed sections 27 and 28).
 FULL_STEPS = 500
 QUICK_STEPS = 250          # --quick's K unless --steps is given: half the full rounds' time
 SEED_ROUNDS = 3            # the last rounds (of `repeats`) that time the rows of several runs
@@ -70,8 +70,10 @@ def _schedule_text(cfg: Config) -> str:
             f"{s.update_order}")
 
 
-def bench_steps(steps: int | None, quick: bool) -> int | None:
+def bench_steps(steps: int | None, quick: bool) -> int:
     """K: `--steps`, else --quick's or the full bench's default."""
+    if steps is not None and steps < 1:
+        raise ConfigError(f"--steps must be >= 1, got {steps}")
     return steps or (QUICK_STEPS if quick else FULL_STEPS)
 
 
