@@ -7,7 +7,7 @@ comes right after each Brax epoch. If that call pays a cost of fixed seconds (no
 weighs twice as much at K = 500. This runs Brax's SAC at K = 500 loop-step epochs (the bench's peer)
 and after each timed epoch times the program's chunk at K = 500 and at K = 1000, in an order that
 alternates per epoch, so each length comes first (right after Brax) in half the rounds. From the
-seconds per loop step of each length in first and in second place, the surcharge s of the first call
+seconds per call of each length in first and in second place, the surcharge s of the first call
 solves  first_K = K c + s,  second_K = K c  per length.
 
     python experiments/after_peer_ab.py [--rounds 6] [--long 1000] [--short 500] [--env walker_run_v1]

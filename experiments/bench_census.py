@@ -49,15 +49,16 @@ def main(argv=None) -> int:
     monitoring.register_event_time_span_listener(on_span)
     cfg = hipjax.replace(hipjax.Config(), **{"env.name": args.env, "algo": "sac", "sac.encoder": "none"})
     command = " ".join([os.path.basename(sys.executable), *sys.argv])
-    record = suite.run(cfg, quick=not args.full, out_dir=os.path.join(args.out, "bench"), command=command)
-    monitoring.unregister_event_time_span_listener(on_span)
+    try:
+        record = suite.run(cfg, quick=not args.full, out_dir=os.path.join(args.out, "bench"), command=command)
+    finally:
+        monitoring.unregister_event_time_span_listener(on_span)
 
-    by_fun: dict[str, dict] = collections.defaultdict(lambda: collections.Counter())
+    by_fun: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    totals: collections.Counter = collections.Counter()
     for e in events:
         by_fun[e["fun"]][e["kind"] + "_s"] += e["s"]
         by_fun[e["fun"]][e["kind"] + "_n"] += 1
-    totals = collections.Counter()
-    for e in events:
         totals[e["kind"]] += e["s"]
     ranked = sorted(({"fun": f, **{k: round(v, 2) for k, v in c.items()}} for f, c in by_fun.items()),
                     key=lambda r: -(r.get("trace_s", 0) + r.get("lower_s", 0) + r.get("compile_s", 0)))

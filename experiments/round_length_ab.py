@@ -1,6 +1,6 @@
 """The bench's rounds at K = 1000 and at K = 500 in the same hour: does the shorter round give ratios as steady?
 
-`make bench` times K = 1000 loop steps a call. `--steps 500` halves every call of its rounds and took
+`make bench` timed K = 1000 loop steps a call until e60a7d4. `--steps 500` halved every call of its rounds and took
 28 minutes against 39 in the slowest hour met (section 27), but that one run's ratios spread much wider
 (efficiency 0.48-1.19 against 0.95-1.03 an hour before), and one run cannot tell whether K or the hour
 did it. This times the efficiency's three calls (the simulation and update ceilings at half a chunk,

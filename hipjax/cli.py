@@ -178,8 +178,8 @@ def main(argv=None) -> int:
                              help="time the program against its ceilings and Brax's SAC (one table, JSON + markdown "
                                   "under experiments/results/bench)")
     _add_train_args(bench_p, defaults, preset, resume=False, helps={
-        "steps": "loop steps K of the program row's timed call, the bench's chunk (default 500; --quick: 250); "
-                 "the rows of n > 1 runs time K / 2n",
+        "steps": "loop steps K of the program row's timed call, the bench's chunk (default 500; --quick: 250; "
+                 "--precision: 200; --render: 20); the rows of n > 1 runs time K / 2n",
         "seeds": "ignored: the program row runs 1 seed, the seeds rows 1, 2, 4, 8 (n > 1 seeds at K / 2n loop steps)"})
     bench_p.add_argument("--quick", action="store_true",
                          help="2 repeats, K = 250 loop steps, seeds rows 1 and 2, no sweep or devices rows, no "
@@ -278,6 +278,8 @@ def _run(args, argv, parser) -> int:
 
         overrides = _overrides(args)
         steps = overrides.pop("steps", None)
+        if steps is not None and steps < 1:      # for every row set: `steps or default` would hide it
+            raise ConfigError(f"--steps must be >= 1, got {steps}")
         config = config_lib.Config.preset(getattr(args, "preset", "cpu"), **overrides)
         command = "python -m hipjax " + " ".join(shlex.quote(a) for a in argv)
         log = (lambda _msg: None) if args.quiet else print

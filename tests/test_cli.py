@@ -194,3 +194,10 @@ def test_video_and_render_bench_refuse_bad_input_in_one_line(capsys, tmp_path):
         code, _, err = _main(capsys, *argv)
         assert code == cli.EXIT_USAGE and message in err and len(err.strip().splitlines()) == 1, (argv, err)
     assert list(empty.iterdir()) == []   # nothing written into the directory asked about
+
+
+@pytest.mark.parametrize("row_set", [[], ["--precision"], ["--render"]])
+def test_bench_steps_below_one_is_an_error_for_every_row_set(capsys, row_set):
+    """Each row set has its own default K (`steps or default`), which would take --steps 0 for none."""
+    code, _, err = _main(capsys, "bench", "--steps", "0", *row_set)
+    assert code == cli.EXIT_USAGE and "--steps must be >= 1, got 0" in err

@@ -138,7 +138,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
         program = trainer.build(cfg)
         phase("build")
     elif program.config != cfg:
-        raise ValueError("bench: `program` was built from another config; build it from bench_config(config, steps)")
+        raise ValueError("bench: `program` was built from another config; build it from "
+                         "bench_config(config, bench_steps(steps, quick))")
     fam = program.family
     k, t = cfg.chunk_steps, len(program.train_members)
     kc = ceiling_steps(k, schedule_period(cfg))
