@@ -73,8 +73,8 @@ def main(argv=None) -> int:
     for r in range(args.rounds):
         order = ("long", "short") if r % 2 == 0 else ("short", "long")
         seconds = {name: {row: call() for row, call in timers[name].items()} for name in order}
-        eff = {name: (s["simulation"] + s["update"]) * info[name]["loop_steps"] / info[name]["ceiling_steps"]
-               / s["program"] for name, s in seconds.items()}
+        eff = {name: suite.round_efficiency(s["simulation"], s["update"], s["program"], info[name]["loop_steps"],
+                                            info[name]["ceiling_steps"]) for name, s in seconds.items()}
         per_step = {name: seconds[name]["program"] / info[name]["loop_steps"] for name in order}
         rounds.append({"order": list(order), "seconds": seconds, "efficiency": eff,
                        "program_per_step_long_over_short": per_step["long"] / per_step["short"]})

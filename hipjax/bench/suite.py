@@ -77,6 +77,12 @@ def bench_steps(steps: int | None, quick: bool) -> int:
     return steps or (QUICK_STEPS if quick else FULL_STEPS)
 
 
+def round_efficiency(simulation_s: float, update_s: float, program_s: float, k: int, kc: int) -> float:
+    """One round's efficiency: the ceilings' seconds for kc loop steps, scaled to the program's K,
+    over the program's seconds."""
+    return (simulation_s + update_s) * (k / kc) / program_s
+
+
 def ceiling_steps(k: int, period: int) -> int:
     """The loop steps of a ceiling call: K / 2, scaled back to K in the efficiency (~1 minute of
     the full bench; per step, K / 2 cost what K did to within the rounds' noise, medians 1.03 and
@@ -291,7 +297,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     # Ratios within a round (or an epoch pair), then their median: the drift cancels. The
     # ceilings' calls of kc loop steps are scaled to the program's K.
     to_k = k / kc
-    per_round = [(a + b) * to_k / c for a, b, c in zip(samples["simulation"], samples["update"], samples["program"])]
+    per_round = [round_efficiency(a, b, c, k, kc)
+                 for a, b, c in zip(samples["simulation"], samples["update"], samples["program"])]
     efficiency = median(per_round)
     predicted = (min(samples["simulation"]) + min(samples["update"])) * to_k
     flops = upd["flops_per_update"]
