@@ -9,9 +9,11 @@ scan and vmapped over n seeds as the program vmaps them; one seed without the ax
 runs it). All at the same seed-loop-steps per call (K / n loop steps of n seeds), in `--rounds` rounds
 whose order of n alternates (up, then down). Reported per seed-loop-step: each class's median ms, and
 the efficiency at n seeds, (simulation + update) / program, per round. A ceiling flat in n means the
-machine, not the program, sets the floor there.
+machine, not the program, sets the floor there. `--unrolled` adds a row: the n seeds' updates unrolled
+in one scan body, each seed's agent a carry of its own, so that every product is a plain dot (the layout
+the issue suggests trying against the seed vmap).
 
-    python experiments/seeds_split.py [--rounds 4] [--steps 480] [--seeds 1,2,4,8] [--env walker_run_v1]
+    python experiments/seeds_split.py [--rounds 4] [--steps 480] [--seeds 1,2,4,8] [--unrolled] [--env walker_run_v1]
 
 Writes DIR/seeds_split-<env>.json (default DIR: experiments/results/bench/amd_epyc/seeds_split).
 """
@@ -87,12 +89,43 @@ def update_timer(program: Program, n: int, n_updates: int, key) -> timing.Timer:
     return timing.timer(lambda c: run(c, batches), (agents, k_run))
 
 
+def unrolled_update_timer(program: Program, n: int, n_updates: int, key) -> timing.Timer:
+    """The same n seeds' updates as `update_timer`, but unrolled: n unbatched updates side by side
+    in one scan body, each seed's agent a carry of its own (no seed axis anywhere, so every product
+    is a plain dot, as with one seed)."""
+    cfg, fam, algo = program.config, program.family, program.algo
+    t = len(program.train_members)
+    shape = measure.update_batch_shape(cfg, t)
+    per_loop_step = measure.updates_per_loop_step(cfg, t)
+    k_agent, k_batch, k_run = jax.random.split(key, 3)
+    agents = tuple(jax.jit(algo.init)(kk) for kk in jax.random.split(k_agent, n))
+    draw = jax.jit(lambda kk: measure.random_batch(kk, shape, fam.obs_spec, fam.action_size, program.train_members))
+    batches = tuple(draw(kk) for kk in jax.random.split(k_batch, n))
+
+    @functools.partial(jax.jit, donate_argnums=0)
+    def run(carry, batches):
+        agents, key = carry
+        key, sub = jax.random.split(key)
+        loop_steps = jnp.arange(n_updates, dtype=jnp.int32) // per_loop_step
+
+        def body(agents, xs):
+            keys, step = xs
+            return tuple(algo.update(a, b, keys[i], step)[0] for i, (a, b) in enumerate(zip(agents, batches))), None
+
+        agents, _ = jax.lax.scan(body, agents, (jax.random.split(sub, (n_updates, n)), loop_steps))
+        return agents, key
+
+    return timing.timer(lambda c: run(c, batches), (agents, k_run))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", default="walker_run_v1")
     ap.add_argument("--steps", type=int, default=480, help="seed-loop-steps per call: K / n loop steps of n seeds")
     ap.add_argument("--seeds", default="1,2,4,8")
     ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--unrolled", action="store_true",
+                    help="also time the n seeds' updates unrolled (no seed axis) beside the vmapped ones")
     ap.add_argument("--out", default=os.path.join("experiments", "results", "bench", "amd_epyc", "seeds_split"))
     args = ap.parse_args(argv)
     counts = [int(s) for s in args.seeds.split(",")]
@@ -115,6 +148,8 @@ def main(argv=None) -> int:
         row = {"simulation": simulation_timer(program, n, k, k_sim)}
         t1 = time.perf_counter()
         row["update"] = update_timer(program, n, k * u, k_upd)
+        if args.unrolled and n > 1:
+            row["update_unrolled"] = unrolled_update_timer(program, n, k * u, k_upd)
         t2 = time.perf_counter()
         row["program"], compile_times = measure.program_timer(program, k_prog, with_eval_compile=False)
         timers[n] = row
@@ -132,7 +167,11 @@ def main(argv=None) -> int:
         per = {row: [x["seconds"][str(n)][row] for x in rounds] for row in ("simulation", "update", "program")}
         eff = [(s + u) / p for s, u, p in zip(per["simulation"], per["update"], per["program"])]
         ms = lambda v: 1e3 * float(np.median(v)) / args.steps
-        summary[str(n)] = {**{f"{row}_ms_per_seed_step": ms(v) for row, v in per.items()},
+        if "update_unrolled" in timers[n]:
+            unrolled = [x["seconds"][str(n)]["update_unrolled"] for x in rounds]
+            summary[str(n)] = {"update_unrolled_ms_per_seed_step": ms(unrolled),
+                               "update_unrolled_over_vmapped": [a / b for a, b in zip(unrolled, per["update"])]}
+        summary[str(n)] = {**summary.get(str(n), {}), **{f"{row}_ms_per_seed_step": ms(v) for row, v in per.items()},
                            "glue_ms_per_seed_step": ms(per["program"]) - ms(per["simulation"]) - ms(per["update"]),
                            "efficiency_median": float(np.median(eff)), "efficiency_per_round": eff}
     record = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]), "machine": timing.machine_info(),
