@@ -8,9 +8,12 @@ VJP) has a vmap rule of its own (`jax.custom_batching.custom_vmap`) that, where 
 batched, makes one plain product per seed and stacks them. Everything else in the update stays
 vmapped. It checks that one update gives what the vmapped update and each seed alone give (to
 float rounding), then times `algo.update` over n seeds both ways, beside one seed without the
-axis, in `--rounds` rounds whose order alternates.
+axis, in `--rounds` rounds whose order alternates. `--layouts` adds two more: `unrolled`, n whole
+unbatched updates side by side in one scan body (`seeds_split.unrolled_update_timer`), and `map`,
+the seeds one after the other in a `lax.map`, so that one seed's working set is live at a time.
 
-    python experiments/seed_layout_ab.py [--seeds 2,8] [--rounds 6] [--steps 240] [--env walker_run_v1]
+    python experiments/seed_layout_ab.py [--seeds 2,8] [--layouts vmapped,looped[,unrolled,map]] [--rounds 6]
+        [--steps 240] [--env walker_run_v1]
 
 Writes DIR/seed_layout-<env>.json (default DIR: experiments/results/bench/amd_epyc/seed_layout).
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -119,15 +123,50 @@ def check(program: Program, n: int) -> dict:
             "vmapped_vs_alone": diff(seed1(vmapped), alone)}
 
 
+def map_update_timer(program: Program, n: int, n_updates: int, key) -> timing.Timer:
+    """`seeds_split.update_timer`'s updates with the n seeds in a `lax.map` instead of a vmap."""
+    cfg, fam, algo = program.config, program.family, program.algo
+    t = len(program.train_members)
+    shape = measure.update_batch_shape(cfg, t)
+    per_loop_step = measure.updates_per_loop_step(cfg, t)
+    k_agent, k_batch, k_run = jax.random.split(key, 3)
+    agents = jax.jit(jax.vmap(algo.init))(jax.random.split(k_agent, n))
+    batches = jax.jit(jax.vmap(lambda kk: measure.random_batch(kk, shape, fam.obs_spec, fam.action_size,
+                                                               program.train_members)))(jax.random.split(k_batch, n))
+
+    @functools.partial(jax.jit, donate_argnums=0)
+    def run(carry, batches):
+        agents, key = carry
+        key, sub = jax.random.split(key)
+        loop_steps = jnp.arange(n_updates, dtype=jnp.int32) // per_loop_step
+
+        def body(agents, xs):
+            keys, step = xs
+            return jax.lax.map(lambda abk: algo.update(*abk, step)[0], (agents, batches, keys)), None
+
+        agents, _ = jax.lax.scan(body, agents, (jax.random.split(sub, (n_updates, n)), loop_steps))
+        return agents, key
+
+    return timing.timer(lambda c: run(c, batches), (agents, k_run))
+
+
+LAYOUTS = {"vmapped": seeds_split.update_timer, "looped": seeds_split.update_timer,
+           "unrolled": seeds_split.unrolled_update_timer, "map": map_update_timer}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", default="walker_run_v1")
     ap.add_argument("--seeds", default="2,8")
     ap.add_argument("--steps", type=int, default=240, help="seed-loop-steps per call: K / n loop steps of n seeds")
     ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--layouts", default="vmapped,looped", help=f"of {','.join(LAYOUTS)}; vmapped is always timed")
     ap.add_argument("--out", default=os.path.join("experiments", "results", "bench", "amd_epyc", "seed_layout"))
     args = ap.parse_args(argv)
     counts = [int(s) for s in args.seeds.split(",")]
+    layouts = ["vmapped", *[x for x in args.layouts.split(",") if x != "vmapped"]]
+    if unknown := set(layouts) - set(LAYOUTS):
+        raise SystemExit(f"unknown --layouts {sorted(unknown)}; known: {', '.join(LAYOUTS)}")
     base = hipjax.replace(hipjax.Config(), **{"env.name": args.env, "algo": "sac", "sac.encoder": "none"})
     one = trainer.build(measure.bench_config(base, args.steps))
     checks = [check(one, 3)]
@@ -137,10 +176,10 @@ def main(argv=None) -> int:
     for n in counts:
         program = Program(dataclasses.replace(measure.bench_config(base, args.steps // n), seeds=n), one.family)
         key = jax.random.fold_in(jax.random.PRNGKey(0), n)
-        for layout in ("vmapped", "looped"):
+        for layout in layouts:
             t0 = time.perf_counter()
             with seed_looped_dense() if layout == "looped" else contextlib.nullcontext():
-                timers[f"{n} {layout}"] = seeds_split.update_timer(program, n, args.steps // n * u, key)
+                timers[f"{n} {layout}"] = LAYOUTS[layout](program, n, args.steps // n * u, key)
             setup[f"{n} {layout}"] = time.perf_counter() - t0
     timers["1 plain"] = measure.update_timer(one, args.steps * u, jax.random.PRNGKey(1))[0]
     print(f"setup s: {json.dumps(setup)}", flush=True)
@@ -153,9 +192,11 @@ def main(argv=None) -> int:
     summary = {"ms_per_seed_loop_step": {name: 1e3 * float(np.median([x[name] for x in rounds])) / args.steps
                                          for name in timers}}
     for n in counts:
-        for what, (a, b) in {"looped_over_vmapped": (f"{n} looped", f"{n} vmapped"),
-                             "vmapped_over_plain": (f"{n} vmapped", "1 plain"),
-                             "looped_over_plain": (f"{n} looped", "1 plain")}.items():
+        pairs = {"vmapped_over_plain": (f"{n} vmapped", "1 plain")}
+        for layout in layouts[1:]:
+            pairs[f"{layout}_over_vmapped"] = (f"{n} {layout}", f"{n} vmapped")
+            pairs[f"{layout}_over_plain"] = (f"{n} {layout}", "1 plain")
+        for what, (a, b) in pairs.items():
             v = per_round(a, b)
             summary[f"{n} {what}"] = {"median": float(np.median(v)), "min": min(v), "max": max(v), "per_round": v}
     record = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]), "machine": timing.machine_info(),
