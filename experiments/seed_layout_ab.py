@@ -6,16 +6,20 @@ issue's table; section 3). This builds the layout the issue suggests, an unrolle
 of the products only: a Dense layer whose product (and both gradient products, through a custom
 VJP) has a vmap rule of its own (`jax.custom_batching.custom_vmap`) that, where the weight is
 batched, makes one plain product per seed and stacks them. Everything else in the update stays
-vmapped. It checks that one update gives what the vmapped update and each seed alone give (to
-float rounding), then times `algo.update` over n seeds both ways, beside one seed without the
-axis, in `--rounds` rounds whose order alternates. `--layouts` adds two more: `unrolled`, n whole
-unbatched updates side by side in one scan body (`seeds_split.unrolled_update_timer`), and `map`,
-the seeds one after the other in a `lax.map`, so that one seed's working set is live at a time.
+vmapped. `--layouts` adds two more (`seeds_split.seed_update`): `unrolled`, n whole unbatched
+updates side by side in one scan body, and `map`, the seeds one after the other in a `lax.map`, so
+that one seed's working set is live at a time.
+
+It first checks the seed-looped product and its two gradients against a plain product under a seed
+vmap of either side or both, and that one update in every layout gives what the vmapped update and
+seed 1 updated alone give (to float rounding). Then it times `algo.update` over n seeds in each
+layout, beside one seed without the axis, in `--rounds` rounds whose order alternates.
 
     python experiments/seed_layout_ab.py [--seeds 2,8] [--layouts vmapped,looped[,unrolled,map]] [--rounds 6]
-        [--steps 240] [--env walker_run_v1]
+        [--steps 240] [--env walker_run_v1] [--check_only]
 
-Writes DIR/seed_layout-<env>.json (default DIR: experiments/results/bench/amd_epyc/seed_layout).
+Writes DIR/seed_layout-<env>.json, or with --check_only DIR/seed_layout_check-<env>.json (default DIR:
+experiments/results/bench/amd_epyc/seed_layout).
 """
 
 from __future__ import annotations
@@ -23,16 +27,16 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import functools
+import datetime
 import json
 import os
+import re
 import sys
 import time
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import hipjax
 from hipjax import networks, trainer
@@ -44,8 +48,9 @@ import seeds_split
 
 
 def _per_seed(product):
-    """`product(a, b)` with a vmap rule that, where b (the weight side) is batched, makes one plain
-    product per seed; with b shared it is one plain product over all of a's rows."""
+    """`product(a, b)` with a vmap rule that, where b is batched (the weight in the forward product and
+    the input gradient; the input rows in the weight gradient), makes one plain product per seed; with b
+    shared it is the plain product vmapped over a alone."""
     fn = jax.custom_batching.custom_vmap(product)
 
     @fn.def_vmap
@@ -59,7 +64,7 @@ def _per_seed(product):
 
 
 _forward = _per_seed(lambda x, w: x @ w)                   # x [..., K] @ w [K, M]; also g @ w.T
-_weight_gradient = _per_seed(lambda g, x: x.T @ g)         # g [N, M], rows [N, K] -> [K, M]
+_weight_gradient = _per_seed(lambda g, x: x.T @ g)         # g [N, M], rows [N, K] -> rows.T @ g [K, M]
 
 
 @jax.custom_vjp
@@ -96,62 +101,72 @@ class Dense(nn.Module):
 def seed_looped_dense():
     """networks' float32 Dense replaced by the seed-looped one while tracing."""
     original = networks._dense
-    networks._dense = lambda features, precision="f32": Dense(features)
+
+    def dense(features, precision="f32"):
+        if precision != "f32":
+            raise SystemExit(f"the seed-looped Dense is float32 only; this config asks for {precision}")
+        return Dense(features)
+
+    networks._dense = dense
     try:
         yield
     finally:
         networks._dense = original
 
 
-def check(program: Program, n: int) -> dict:
-    """Max |difference| of every parameter after one update of n seeds: looped against vmapped, and
-    each against seed 1 updated alone."""
-    algo, fam = program.algo, program.family
-    shape = measure.update_batch_shape(program.config, len(program.train_members))
-    keys = jax.random.split(jax.random.PRNGKey(0), n)
-    agents = jax.jit(jax.vmap(algo.init))(keys)
-    batches = jax.jit(jax.vmap(lambda kk: measure.random_batch(kk, shape, fam.obs_spec, fam.action_size,
-                                                               program.train_members)))(keys)
-    update = lambda: jax.jit(jax.vmap(algo.update, in_axes=(0, 0, 0, None)))(agents, batches, keys, jnp.int32(0))[0]
-    vmapped = update()
-    with seed_looped_dense():
-        looped = update()
-    alone = jax.jit(algo.update)(*jax.tree.map(lambda x: x[1], (agents, batches, keys)), jnp.int32(0))[0]
-    diff = lambda a, b: max(jax.tree.leaves(jax.tree.map(lambda x, y: float(jnp.max(jnp.abs(x - y))), a, b)))
-    seed1 = lambda a: jax.tree.map(lambda x: x[1], a)
-    return {"seeds": n, "looped_vs_vmapped": diff(looped, vmapped), "looped_vs_alone": diff(seed1(looped), alone),
-            "vmapped_vs_alone": diff(seed1(vmapped), alone)}
+def _max_difference(a, b) -> float:
+    return max(jax.tree.leaves(jax.tree.map(lambda x, y: float(jnp.max(jnp.abs(x - y))), a, b)))
 
 
-def map_update_timer(program: Program, n: int, n_updates: int, key) -> timing.Timer:
-    """`seeds_split.update_timer`'s updates with the n seeds in a `lax.map` instead of a vmap."""
-    cfg, fam, algo = program.config, program.family, program.algo
-    t = len(program.train_members)
-    shape = measure.update_batch_shape(cfg, t)
-    per_loop_step = measure.updates_per_loop_step(cfg, t)
-    k_agent, k_batch, k_run = jax.random.split(key, 3)
-    agents = jax.jit(jax.vmap(algo.init))(jax.random.split(k_agent, n))
-    batches = jax.jit(jax.vmap(lambda kk: measure.random_batch(kk, shape, fam.obs_spec, fam.action_size,
-                                                               program.train_members)))(jax.random.split(k_batch, n))
+def check_product() -> dict:
+    """seed_looped_matmul's output and both gradients against a plain x @ w's, under a seed vmap of x, of
+    w, and of both."""
+    kx, kw, kg = jax.random.split(jax.random.PRNGKey(0), 3)
+    x, w, g = (jax.random.normal(k, s) for k, s in ((kx, (3, 2, 5, 7)), (kw, (3, 7, 4)), (kg, (3, 2, 5, 4))))
 
-    @functools.partial(jax.jit, donate_argnums=0)
-    def run(carry, batches):
-        agents, key = carry
-        key, sub = jax.random.split(key)
-        loop_steps = jnp.arange(n_updates, dtype=jnp.int32) // per_loop_step
+    def output_and_gradients(f, axes):
+        def one(a, b, cotangent):
+            y, back = jax.vjp(f, a, b)
+            return (y, *back(cotangent))
 
-        def body(agents, xs):
-            keys, step = xs
-            return jax.lax.map(lambda abk: algo.update(*abk, step)[0], (agents, batches, keys)), None
+        return jax.vmap(one, in_axes=(*axes, 0))(x if axes[0] == 0 else x[0], w if axes[1] == 0 else w[0], g)
 
-        agents, _ = jax.lax.scan(body, agents, (jax.random.split(sub, (n_updates, n)), loop_steps))
-        return agents, key
-
-    return timing.timer(lambda c: run(c, batches), (agents, k_run))
+    return {name: _max_difference(output_and_gradients(seed_looped_matmul, axes),
+                                  output_and_gradients(lambda a, b: a @ b, axes))
+            for name, axes in {"x": (0, None), "w": (None, 0), "both": (0, 0)}.items()}
 
 
-LAYOUTS = {"vmapped": seeds_split.update_timer, "looped": seeds_split.update_timer,
-           "unrolled": seeds_split.unrolled_update_timer, "map": map_update_timer}
+def _batched_products(lowered_text: str) -> int:
+    return len(re.findall(r"dot_general[^\n]*batching_dims", lowered_text))
+
+
+def check(program: Program, n: int, layouts: list[str]) -> dict:
+    """Max |difference| of every parameter after one update of n seeds in each layout against the vmap,
+    and each against seed 1 updated alone; and the products batched over any axis left in the vmapped
+    and looped updates' lowered programs."""
+    algo = program.algo
+    agents, batches = seeds_split.seed_agents_and_batches(program, n, jax.random.PRNGKey(0))
+    keys, step = jax.random.split(jax.random.PRNGKey(1), n), jnp.int32(0)
+    alone = jax.jit(algo.update)(*seeds_split.unstack((agents, batches, keys), n)[1], step)[0]
+    out = {"seeds": n, "product_vs_plain": check_product(), "vs_vmapped": {}, "vs_seed_1_alone": {},
+           "batched_products": {}}
+    results = {}
+    for layout in layouts:
+        inner = "vmap" if layout in ("vmapped", "looped") else layout
+        args = (agents, batches) if inner != "unrolled" else (seeds_split.unstack(agents, n),
+                                                              seeds_split.unstack(batches, n))
+        update = jax.jit(seeds_split.seed_update(algo, inner))
+        with seed_looped_dense() if layout == "looped" else contextlib.nullcontext():
+            if inner == "vmap":
+                out["batched_products"][layout] = _batched_products(update.lower(*args, keys, step).as_text())
+            result = update(*args, keys, step)
+        results[layout] = jax.tree.map(lambda *x: jnp.stack(x), *result) if inner == "unrolled" else result
+        out["vs_seed_1_alone"][layout] = _max_difference(jax.tree.map(lambda x: x[1], results[layout]), alone)
+        out["vs_vmapped"][layout] = _max_difference(results[layout], results["vmapped"])
+    return out
+
+
+LAYOUTS = ("vmapped", "looped", "unrolled", "map")      # looped: the vmap with the seed-looped Dense
 
 
 def main(argv=None) -> int:
@@ -161,6 +176,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=240, help="seed-loop-steps per call: K / n loop steps of n seeds")
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--layouts", default="vmapped,looped", help=f"of {','.join(LAYOUTS)}; vmapped is always timed")
+    ap.add_argument("--check_only", action="store_true",
+                    help="the checks only, into DIR/seed_layout_check-<env>.json; no timing")
     ap.add_argument("--out", default=os.path.join("experiments", "results", "bench", "amd_epyc", "seed_layout"))
     args = ap.parse_args(argv)
     counts = [int(s) for s in args.seeds.split(",")]
@@ -168,9 +185,15 @@ def main(argv=None) -> int:
     if unknown := set(layouts) - set(LAYOUTS):
         raise SystemExit(f"unknown --layouts {sorted(unknown)}; known: {', '.join(LAYOUTS)}")
     base = hipjax.replace(hipjax.Config(), **{"env.name": args.env, "algo": "sac", "sac.encoder": "none"})
+    seeds_split.check_counts(counts, args.steps, measure.schedule_period(base), least=2)
+    started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     one = trainer.build(measure.bench_config(base, args.steps))
-    checks = [check(one, 3)]
+    checks = [check(one, 3, layouts)]
     print(f"check: {json.dumps(checks[0])}", flush=True)
+    record = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]), "machine": timing.machine_info(),
+              "started": started, "env": args.env, "checks": checks}
+    if args.check_only:
+        return _write(record, args.out, f"seed_layout_check-{args.env}.json")
     u = measure.updates_per_loop_step(one.config, len(one.train_members))
     timers, setup = {}, {}
     for n in counts:
@@ -178,10 +201,11 @@ def main(argv=None) -> int:
         key = jax.random.fold_in(jax.random.PRNGKey(0), n)
         for layout in layouts:
             t0 = time.perf_counter()
+            inner = "vmap" if layout in ("vmapped", "looped") else layout
             with seed_looped_dense() if layout == "looped" else contextlib.nullcontext():
-                timers[f"{n} {layout}"] = LAYOUTS[layout](program, n, args.steps // n * u, key)
+                timers[f"{n} {layout}"] = seeds_split.update_timer(program, n, args.steps // n * u, key, inner)
             setup[f"{n} {layout}"] = time.perf_counter() - t0
-    timers["1 plain"] = measure.update_timer(one, args.steps * u, jax.random.PRNGKey(1))[0]
+    timers["1 plain"] = seeds_split.update_timer(one, 1, args.steps * u, jax.random.PRNGKey(1))
     print(f"setup s: {json.dumps(setup)}", flush=True)
     rounds = []
     for r in range(args.rounds):
@@ -189,7 +213,7 @@ def main(argv=None) -> int:
         rounds.append({name: timers[name]() for name in names})
         print(f"round {r}: {json.dumps(rounds[-1])}", flush=True)
     per_round = lambda a, b: [x[a] / x[b] for x in rounds]
-    summary = {"ms_per_seed_loop_step": {name: 1e3 * float(np.median([x[name] for x in rounds])) / args.steps
+    summary = {"ms_per_seed_loop_step": {name: 1e3 * timing.median([x[name] for x in rounds]) / args.steps
                                          for name in timers}}
     for n in counts:
         pairs = {"vmapped_over_plain": (f"{n} vmapped", "1 plain")}
@@ -198,17 +222,20 @@ def main(argv=None) -> int:
             pairs[f"{layout}_over_plain"] = (f"{n} {layout}", "1 plain")
         for what, (a, b) in pairs.items():
             v = per_round(a, b)
-            summary[f"{n} {what}"] = {"median": float(np.median(v)), "min": min(v), "max": max(v), "per_round": v}
-    record = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]), "machine": timing.machine_info(),
-              "env": args.env, "seed_loop_steps_per_call": args.steps, "updates_per_loop_step": u,
-              "checks": checks, "setup_s": setup, "rounds": rounds, "summary": summary}
-    os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, f"seed_layout-{args.env}.json")
+            summary[f"{n} {what}"] = {"median": timing.median(v), "min": min(v), "max": max(v), "per_round": v}
+    record.update({"seed_loop_steps_per_call": args.steps, "updates_per_loop_step": u, "setup_s": setup,
+                   "rounds": rounds, "summary": summary})
+    for name, v in summary.items():
+        print(name, json.dumps(v if name == "ms_per_seed_loop_step" else {k: v[k] for k in ("median", "min", "max")}))
+    return _write(record, args.out, f"seed_layout-{args.env}.json")
+
+
+def _write(record: dict, out: str, name: str) -> int:
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, name)
     with open(path, "w") as f:
         json.dump(record, f, indent=1)
     print(f"wrote {path}")
-    for name, v in summary.items():
-        print(name, json.dumps(v if name == "ms_per_seed_loop_step" else {k: v[k] for k in ("median", "min", "max")}))
     return 0
 
 

@@ -9,11 +9,10 @@ scan and vmapped over n seeds as the program vmaps them; one seed without the ax
 runs it). All at the same seed-loop-steps per call (K / n loop steps of n seeds), in `--rounds` rounds
 whose order of n alternates (up, then down). Reported per seed-loop-step: each class's median ms, and
 the efficiency at n seeds, (simulation + update) / program, per round. A ceiling flat in n means the
-machine, not the program, sets the floor there. `--unrolled` adds a row: the n seeds' updates unrolled
-in one scan body, each seed's agent a carry of its own, so that every product is a plain dot (the layout
-the issue suggests trying against the seed vmap).
+machine, not the program, sets the floor there. The update timers' other seed layouts are timed by
+`seed_layout_ab.py`.
 
-    python experiments/seeds_split.py [--rounds 4] [--steps 480] [--seeds 1,2,4,8] [--unrolled] [--env walker_run_v1]
+    python experiments/seeds_split.py [--rounds 4] [--steps 480] [--seeds 1,2,4,8] [--env walker_run_v1]
 
 Writes DIR/seeds_split-<env>.json (default DIR: experiments/results/bench/amd_epyc/seeds_split).
 """
@@ -22,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import datetime
 import functools
 import json
 import os
@@ -30,7 +30,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import hipjax
 from hipjax import trainer
@@ -62,60 +61,74 @@ def simulation_timer(program: Program, n: int, k: int, key) -> timing.Timer:
     return timing.timer(run, (state, k_run))
 
 
-def update_timer(program: Program, n: int, n_updates: int, key) -> timing.Timer:
-    """n_updates of `algo.update` on a random batch, vmapped over n seeds' agents and batches (n = 1:
-    no seed axis, `measure.update_timer`)."""
-    if n == 1:
-        return measure.update_timer(program, n_updates, key)[0]
+def seed_agents_and_batches(program: Program, n: int, key):
+    """n fresh agents and n random update batches of the program's shape, each stacked on a seed axis."""
     cfg, fam, algo = program.config, program.family, program.algo
-    t = len(program.train_members)
-    shape = measure.update_batch_shape(cfg, t)
-    per_loop_step = measure.updates_per_loop_step(cfg, t)
-    k_agent, k_batch, k_run = jax.random.split(key, 3)
+    shape = measure.update_batch_shape(cfg, len(program.train_members))
+    if algo.random_batch is not None:
+        raise SystemExit(f"{cfg.algo}'s update reads more than the RL batch; these timers build the RL batch only")
+    k_agent, k_batch = jax.random.split(key)
     agents = jax.jit(jax.vmap(algo.init))(jax.random.split(k_agent, n))
     batches = jax.jit(jax.vmap(lambda kk: measure.random_batch(kk, shape, fam.obs_spec, fam.action_size,
                                                                program.train_members)))(jax.random.split(k_batch, n))
-    update = jax.vmap(algo.update, in_axes=(0, 0, 0, None))
+    return agents, batches
+
+
+def seed_update(algo, layout: str):
+    """One update of n seeds' agents on their batches, `update(agents, batches, keys [n], step)`, in a
+    layout: `vmap` (as the program runs them), `map` (the seeds one after the other in a `lax.map`) or
+    `unrolled` (n unbatched updates side by side; agents and batches are then tuples of n)."""
+    if layout == "vmap":
+        return lambda agents, batches, keys, step: jax.vmap(algo.update, in_axes=(0, 0, 0, None))(
+            agents, batches, keys, step)[0]
+    if layout == "map":
+        return lambda agents, batches, keys, step: jax.lax.map(
+            lambda abk: algo.update(*abk, step)[0], (agents, batches, keys))
+    if layout == "unrolled":
+        return lambda agents, batches, keys, step: tuple(
+            algo.update(a, b, keys[i], step)[0] for i, (a, b) in enumerate(zip(agents, batches)))
+    raise ValueError(f"unknown layout {layout!r}")
+
+
+def unstack(tree, n: int) -> tuple:
+    return tuple(jax.tree.map(lambda x: x[i], tree) for i in range(n))
+
+
+def update_timer(program: Program, n: int, n_updates: int, key, layout: str = "vmap") -> timing.Timer:
+    """n_updates of n seeds' `algo.update` on random batches in one jitted scan, in `seed_update`'s
+    layout (n = 1: one agent without the seed axis, `measure.update_scan`, as the program runs one seed).
+    Every layout starts from the same agents and batches for the same key."""
+    if n == 1:
+        run, carry, batch = measure.update_scan(program, n_updates, key)
+        return timing.timer(lambda c: run(c, batch), carry)
+    cfg, algo = program.config, program.algo
+    per_loop_step = measure.updates_per_loop_step(cfg, len(program.train_members))
+    k_init, k_run = jax.random.split(key)
+    agents, batches = seed_agents_and_batches(program, n, k_init)
+    if layout == "unrolled":
+        agents, batches = unstack(agents, n), unstack(batches, n)
+    update = seed_update(algo, layout)
 
     @functools.partial(jax.jit, donate_argnums=0)
     def run(carry, batches):
         agents, key = carry
         key, sub = jax.random.split(key)
+        # The program's loop steps: per_loop_step updates at each, as in measure.update_scan.
         loop_steps = jnp.arange(n_updates, dtype=jnp.int32) // per_loop_step
-        agents, _ = jax.lax.scan(lambda a, xs: (update(a, batches, *xs)[0], None), agents,
+        agents, _ = jax.lax.scan(lambda a, xs: (update(a, batches, *xs), None), agents,
                                  (jax.random.split(sub, (n_updates, n)), loop_steps))
         return agents, key
 
     return timing.timer(lambda c: run(c, batches), (agents, k_run))
 
 
-def unrolled_update_timer(program: Program, n: int, n_updates: int, key) -> timing.Timer:
-    """The same n seeds' updates as `update_timer`, but unrolled: n unbatched updates side by side
-    in one scan body, each seed's agent a carry of its own (no seed axis anywhere, so every product
-    is a plain dot, as with one seed)."""
-    cfg, fam, algo = program.config, program.family, program.algo
-    t = len(program.train_members)
-    shape = measure.update_batch_shape(cfg, t)
-    per_loop_step = measure.updates_per_loop_step(cfg, t)
-    k_agent, k_batch, k_run = jax.random.split(key, 3)
-    agents = tuple(jax.jit(algo.init)(kk) for kk in jax.random.split(k_agent, n))
-    draw = jax.jit(lambda kk: measure.random_batch(kk, shape, fam.obs_spec, fam.action_size, program.train_members))
-    batches = tuple(draw(kk) for kk in jax.random.split(k_batch, n))
-
-    @functools.partial(jax.jit, donate_argnums=0)
-    def run(carry, batches):
-        agents, key = carry
-        key, sub = jax.random.split(key)
-        loop_steps = jnp.arange(n_updates, dtype=jnp.int32) // per_loop_step
-
-        def body(agents, xs):
-            keys, step = xs
-            return tuple(algo.update(a, b, keys[i], step)[0] for i, (a, b) in enumerate(zip(agents, batches))), None
-
-        agents, _ = jax.lax.scan(body, agents, (jax.random.split(sub, (n_updates, n)), loop_steps))
-        return agents, key
-
-    return timing.timer(lambda c: run(c, batches), (agents, k_run))
+def check_counts(counts: list[int], steps: int, period: int, least: int = 1) -> None:
+    """Seed counts that are distinct, >= least, and split `steps` into whole actor/target periods."""
+    if len(set(counts)) != len(counts) or min(counts) < least:
+        raise SystemExit(f"--seeds must be distinct counts >= {least}, got {counts}")
+    for n in counts:
+        if steps % n or (steps // n) % period:
+            raise SystemExit(f"--steps {steps} / {n} seeds must be a whole number of {period}-step periods")
 
 
 def main(argv=None) -> int:
@@ -124,16 +137,13 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=480, help="seed-loop-steps per call: K / n loop steps of n seeds")
     ap.add_argument("--seeds", default="1,2,4,8")
     ap.add_argument("--rounds", type=int, default=4)
-    ap.add_argument("--unrolled", action="store_true",
-                    help="also time the n seeds' updates unrolled (no seed axis) beside the vmapped ones")
     ap.add_argument("--out", default=os.path.join("experiments", "results", "bench", "amd_epyc", "seeds_split"))
     args = ap.parse_args(argv)
     counts = [int(s) for s in args.seeds.split(",")]
     base = hipjax.replace(hipjax.Config(), **{"env.name": args.env, "algo": "sac", "sac.encoder": "none"})
     period = measure.schedule_period(base)
-    for n in counts:
-        if args.steps % n or (args.steps // n) % period:
-            raise SystemExit(f"--steps {args.steps} / {n} seeds must be a whole number of {period}-step periods")
+    check_counts(counts, args.steps, period)
+    started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     first = None
     timers, info = {}, {}
     key = jax.random.PRNGKey(0)
@@ -148,8 +158,6 @@ def main(argv=None) -> int:
         row = {"simulation": simulation_timer(program, n, k, k_sim)}
         t1 = time.perf_counter()
         row["update"] = update_timer(program, n, k * u, k_upd)
-        if args.unrolled and n > 1:
-            row["update_unrolled"] = unrolled_update_timer(program, n, k * u, k_upd)
         t2 = time.perf_counter()
         row["program"], compile_times = measure.program_timer(program, k_prog, with_eval_compile=False)
         timers[n] = row
@@ -166,17 +174,18 @@ def main(argv=None) -> int:
     for n in counts:
         per = {row: [x["seconds"][str(n)][row] for x in rounds] for row in ("simulation", "update", "program")}
         eff = [(s + u) / p for s, u, p in zip(per["simulation"], per["update"], per["program"])]
-        ms = lambda v: 1e3 * float(np.median(v)) / args.steps
-        if "update_unrolled" in timers[n]:
-            unrolled = [x["seconds"][str(n)]["update_unrolled"] for x in rounds]
-            summary[str(n)] = {"update_unrolled_ms_per_seed_step": ms(unrolled),
-                               "update_unrolled_over_vmapped": [a / b for a, b in zip(unrolled, per["update"])]}
-        summary[str(n)] = {**summary.get(str(n), {}), **{f"{row}_ms_per_seed_step": ms(v) for row, v in per.items()},
-                           "glue_ms_per_seed_step": ms(per["program"]) - ms(per["simulation"]) - ms(per["update"]),
-                           "efficiency_median": float(np.median(eff)), "efficiency_per_round": eff}
+        glue = [p - s - u for s, u, p in zip(per["simulation"], per["update"], per["program"])]
+        ms = lambda v: 1e3 * timing.median(v) / args.steps
+        summary[str(n)] = {**{f"{row}_ms_per_seed_step": ms(v) for row, v in per.items()},
+                           "glue_ms_per_seed_step": ms(glue), "efficiency_median": timing.median(eff),
+                           "efficiency_per_round": eff}
+        if n != counts[0]:      # per seed over the fewest seeds', round by round
+            fewest = {row: [x["seconds"][str(counts[0])][row] for x in rounds] for row in per}
+            summary[str(n)].update({f"{row}_over_{counts[0]}_seeds_per_round": [a / b for a, b in zip(v, fewest[row])]
+                                    for row, v in per.items()})
     record = {"command": " ".join([os.path.basename(sys.executable), *sys.argv]), "machine": timing.machine_info(),
-              "env": args.env, "seed_loop_steps_per_call": args.steps, "programs": {str(n): v for n, v in info.items()},
-              "rounds": rounds, "summary": summary}
+              "started": started, "env": args.env, "seed_loop_steps_per_call": args.steps,
+              "programs": {str(n): v for n, v in info.items()}, "rounds": rounds, "summary": summary}
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, f"seeds_split-{args.env}.json")
     with open(path, "w") as f:
