@@ -232,6 +232,7 @@ def _bench_render(args, config, steps, log) -> int:
     import envs
     from hipjax.bench import render as render_bench
     from hipjax.bench import suite
+    from hipjax.bench.measure import steps_or_default
 
     families = args.render_families.split(",") if args.render_families else [config.env.name]
     unknown = [f for f in families if f not in envs.names()]
@@ -241,8 +242,9 @@ def _bench_render(args, config, steps, log) -> int:
         sizes = tuple(int(s) for s in args.render_sizes.split(","))
     except ValueError as err:
         raise ConfigError(f"--render_sizes takes comma-separated integers, got {args.render_sizes!r}") from err
+    k = steps_or_default(steps, 20)
     out_dir = args.bench_out or suite.DEFAULT_OUT
-    record = render_bench.render_rows(families, sizes, k=steps or 20, repeats=args.repeats or 3, log=log,
+    record = render_bench.render_rows(families, sizes, k=k, repeats=args.repeats or 3, log=log,
                                       out_dir=out_dir)
     log(f"wrote {out_dir}/render.json and render.md")
     print(render_bench.markdown(record))
@@ -278,8 +280,6 @@ def _run(args, argv, parser) -> int:
 
         overrides = _overrides(args)
         steps = overrides.pop("steps", None)
-        if steps is not None and steps < 1:      # for every row set: `steps or default` would hide it
-            raise ConfigError(f"--steps must be >= 1, got {steps}")
         config = config_lib.Config.preset(getattr(args, "preset", "cpu"), **overrides)
         command = "python -m hipjax " + " ".join(shlex.quote(a) for a in argv)
         log = (lambda _msg: None) if args.quiet else print

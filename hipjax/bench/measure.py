@@ -35,11 +35,18 @@ def _flops(compiled) -> float | None:
     return flops if flops > 0 else None
 
 
-def bench_config(config: Config, steps: int | None = None) -> Config:
-    """The config the bench builds: chunk_steps = K, one seed, warm-up inside the first chunk."""
-    k = int(steps or config.chunk_steps)
+def steps_or_default(steps: int | None, default: int) -> int:
+    """K of a bench row set: `steps` (--steps) if given, else the row set's default. Every row set
+    takes K here, so that --steps 0 is an error rather than the default."""
+    k = int(default if steps is None else steps)
     if k < 1:
         raise ConfigError(f"--steps must be >= 1, got {k}")
+    return k
+
+
+def bench_config(config: Config, steps: int | None = None) -> Config:
+    """The config the bench builds: chunk_steps = K, one seed, warm-up inside the first chunk."""
+    k = steps_or_default(steps, config.chunk_steps)
     warmup = max(1, min(config.warmup_steps, k // 2))
     return config_lib.replace(config, chunk_steps=k, steps=k, eval_every=k, checkpoint_every=k,
                               warmup_steps=warmup, seeds=1)

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from hipjax import config as config_lib
-from hipjax.bench.measure import bench_config, program_timer, update_batch_shape, update_timer
+from hipjax.bench.measure import bench_config, program_timer, steps_or_default, update_batch_shape, update_timer
 from hipjax.bench.report import _command, _jsonable
 from hipjax.bench.timing import _commit, interleaved, machine_info, median, timer
 from hipjax.precision import input_gradient, materialised_transpose
@@ -101,7 +101,7 @@ def precision_rows(config, *, widths=WIDTHS, steps: int | None = None, repeats: 
     from hipjax import trainer
 
     base = config_lib.replace(config, **ORIGINAL_SCHEDULE)
-    k = int(steps or 200)
+    k = steps_or_default(steps, 200)
     fam = trainer.build(bench_config(base, k)).family
     members = len(base.env.train_members or fam.split["train"])
     rows_n = math.prod(update_batch_shape(base, members))

@@ -23,6 +23,7 @@ from hipjax.bench.measure import (
     program_timer,
     schedule_period,
     simulation_timer,
+    steps_or_default,
     update_timer,
     updates_per_loop_step,
 )
@@ -72,9 +73,7 @@ def _schedule_text(cfg: Config) -> str:
 
 def bench_steps(steps: int | None, quick: bool) -> int:
     """K: `--steps`, else --quick's or the full bench's default."""
-    if steps is not None and steps < 1:
-        raise ConfigError(f"--steps must be >= 1, got {steps}")
-    return steps or (QUICK_STEPS if quick else FULL_STEPS)
+    return steps_or_default(steps, QUICK_STEPS if quick else FULL_STEPS)
 
 
 def round_efficiency(simulation_s: float, update_s: float, program_s: float, k: int, kc: int) -> float:
