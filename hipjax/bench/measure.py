@@ -132,17 +132,30 @@ def schedule_period(cfg: Config) -> int:
     return math.lcm(cfg.sac.actor_update_period, cfg.sac.target_update_period)
 
 
-def schedule_flops(algo, cfg: Config, agent, batch, key) -> tuple[float | None, str, list]:
+def counting_compiler_options() -> dict | None:
+    """XLA options for a compile that is only counted, never run: on the CPU, LLVM at level 0 and
+    the elemental emitters. Cost analysis reads the optimised HLO, which these leave as it is
+    (the same FLOPs and bytes, tests/test_bench.py), and the two one-update compiles of the
+    update ceiling's FLOPs took 0.9 s instead of 3.3 s (walker_run_v1 SAC on a Zen 1)."""
+    if jax.default_backend() == "cpu":
+        return {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+    return None
+
+
+def schedule_flops(algo, cfg: Config, agent, batch, key, compiler_options: dict | None = None
+                   ) -> tuple[float | None, str, list]:
     """XLA's FLOPs of one update, averaged over the periodic actor/target schedule. With the
     loop step traced, cost analysis counts each cond's larger branch (an actor step on every
     update); with it a constant, XLA drops the branch not taken, so each step of one period
-    is compiled and counted on its own. Returns (mean, how, the count of each loop step)."""
+    is compiled and counted on its own. Returns (mean, how, the count of each loop step).
+    The compiles take `compiler_options`, by default `counting_compiler_options()`."""
+    options = counting_compiler_options() if compiler_options is None else compiler_options
     period = schedule_period(cfg)
     if period > 8:
-        traced = _flops(jax.jit(algo.update).lower(agent, batch, key, jnp.int32(0)).compile())
+        traced = _flops(jax.jit(algo.update).lower(agent, batch, key, jnp.int32(0)).compile(compiler_options=options))
         return traced, "XLA, every cond's larger branch", []
     at_step = lambda s: jax.jit(lambda a, b, k: algo.update(a, b, k, jnp.int32(s)))
-    counts = [_flops(at_step(s).lower(agent, batch, key).compile()) for s in range(period)]
+    counts = [_flops(at_step(s).lower(agent, batch, key).compile(compiler_options=options)) for s in range(period)]
     if any(c is None for c in counts):
         return None, "no XLA cost analysis", counts
     return sum(counts) / period, f"XLA, mean over the {period} loop steps of the actor/target schedule", counts

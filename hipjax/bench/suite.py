@@ -31,7 +31,7 @@ from hipjax.bench.peer import peer_rates
 from hipjax.bench.report import _command, _fmt, _row, _span, _target, text_table, write
 from hipjax.bench.timing import in_last_rounds, interleaved, machine_info, median, timed
 from hipjax.config import Config, ConfigError
-from hipjax.program import Program
+from hipjax.program import Program, TrainState
 
 SEED_COUNTS = (1, 2, 4, 8)
 QUICK_SEED_COUNTS = (1, 2)
@@ -101,6 +101,41 @@ def runs_steps(k: int, runs: int) -> int:
 def runs_config(cfg: Config, runs: int) -> Config:
     """The bench config of a row that trains `runs` runs at once (its seeds or sweep set apart)."""
     return bench_config(cfg, runs_steps(cfg.chunk_steps, runs))
+
+
+def seeds_program(program: Program, n: int) -> Program:
+    """The program of the seeds n row, on the bench program's family."""
+    return Program(dataclasses.replace(runs_config(program.config, n), seeds=n), program.family)
+
+
+@jax.jit
+def _stack_runs(parts: list[TrainState]) -> TrainState:
+    seeds = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[p.seeds for p in parts])
+    return TrainState(step=parts[0].step, seeds=seeds)
+
+
+def _avals(tree) -> tuple:
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, [(x.shape, x.dtype, getattr(x, "weak_type", False)) for x in leaves]
+
+
+def runs_init(one_run: Program, runs: Program, key) -> TrainState:
+    """An init state of `runs` (a program of n > 1 seeds, no sweep, on one_run's config but for the
+    chunk's length and the seed count) made by one_run's init, compiled already: run s is
+    one_run.init(key s of split(key, n)). The n-seed program's own init would be a compile of its
+    own (18 s of --quick's ~9 minutes on a Zen 1, experiments/bench_census.py). The runs start from
+    other keys than runs.init(key)'s, by the same function: the init reads none of the fields that
+    the rows change (chunk_steps, steps, warmup_steps, seeds, eval and checkpoint periods). The
+    shapes and dtypes are checked against runs.init's (a trace, no compile)."""
+    n = runs.runs
+    if n < 2 or runs.config.sweep or one_run.runs != 1 or one_run.mesh is not None or runs.mesh is not None:
+        raise ValueError(f"runs_init: a 1-run program and a program of seeds only, on no mesh; got runs "
+                         f"{one_run.runs} and {n}, sweep {runs.config.sweep!r}")
+    state = _stack_runs([one_run.init(k) for k in jax.random.split(key, n)])
+    if _avals(state) != _avals(runs.abstract_init(key)):
+        raise ValueError(f"runs_init: the {n}-seed program's init state has other shapes or dtypes than "
+                         f"{n} of the 1-seed program's; its config differs in more than the bench's row fields")
+    return state
 
 
 def per_k(rates: dict, samples: list[float], k: int) -> dict:
@@ -213,8 +248,8 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
     for n in seed_counts:
         if n > 1:
             say(f"  compiling the chunk of {n} seeds ({runs_steps(k, n)} loop steps) ...")
-            seed_programs[n] = Program(dataclasses.replace(runs_config(cfg, n), seeds=n), fam)
-            state = seed_programs[n].init(k_seeds)
+            seed_programs[n] = seeds_program(program, n)
+            state = runs_init(program, seed_programs[n], k_seeds)
             lowered, chunk, seconds = compile_chunk(seed_programs[n], state)
             if n == 2 and with_devices:
                 try:
