@@ -82,10 +82,7 @@ def peer_settings(program: Program) -> dict:
         "action_repeat": fam.action_repeat,
         # Brax's EpisodeWrapper counts physics control steps (+action_repeat per agent step).
         "episode_length": fam.episode_length * fam.action_repeat,
-        # No prefill: Brax's is a program of its own around the env step, one compile more (31 s of
-        # --quick's ~9 minutes on a Zen 1, experiments/bench_census.py), and the timed epochs come
-        # after it either way. Their per-step work is the same; the replay holds fewer transitions.
-        "min_replay_size": 0,
+        "min_replay_size": t * cfg.warmup_steps,
         "max_replay_size": t * cfg.replay_capacity,
         "learning_rate": cfg.sac.critic_lr, "discounting": cfg.sac.discount, "tau": cfg.sac.critic_tau,
     }
@@ -108,7 +105,8 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
     s = peer_settings(program)
     t, ar = s["num_envs"], s["action_repeat"]
     epochs = repeats + 1                                   # the first includes Brax's compile
-    num_timesteps = epochs * k * t * ar
+    prefill_env_steps = -(-s["min_replay_size"] // t) * t * ar
+    num_timesteps = prefill_env_steps + epochs * k * t * ar
     model, axes = program.train_model, fam.model_axes
     points = []
     beside = beside or {}
@@ -158,7 +156,5 @@ def peer_rates(program: Program, repeats: int, beside: dict[str, Timer] | None =
                 f"{'the same' if cfg.sac.update_order == 'parallel' else 'the one just updated'} "
                 f"(sac.update_order={cfg.sac.update_order})",
                 "Brax's auto-reset returns to a cached first state; ours resets afresh",
-                f"Brax updates from its first loop step (no prefill); ours after {cfg.warmup_steps} loop steps of "
-                "random actions, inside the untimed first chunk",
                 "Brax's SAC samples one replay index set per loop step (all updates), ours per update"],
             "settings": {k_: list(v) if isinstance(v, tuple) else v for k_, v in s.items()}}
