@@ -1,4 +1,7 @@
-import json, collections
+"""The table of summary.txt, from the four census records beside it."""
+import collections
+import json
+
 names = ["A1", "B1", "A2", "B2"]
 base = "experiments/results/bench/amd_epyc_zen5/census_ab"
 print("# --quick under experiments/bench_census.py, alternating A (c7f0bf8) and B (c4681d5), one after the other,")
@@ -6,19 +9,27 @@ print("# 00:44-01:01 UTC 2026-12-25, AMD EPYC family 26 model 2 (Zen 5), 2 cores
 print("# Driver: ab.sh (each run: /usr/bin/time ... python -u experiments/bench_census.py --out DIR; A from a")
 print("# worktree of c7f0bf8 on PYTHONPATH). B: the seeds row's init from the 1-seed program's, the FLOPs'")
 print("# compiles at LLVM level 0, and Brax without its prefill (min_replay_size 0; reverted after these runs).")
-print("# This table: python experiments/results/bench/amd_epyc_zen5/census_ab/summary.py, reading the four records here.")
+print("# This table: python experiments/results/bench/amd_epyc_zen5/census_ab/summary.py (the records here).")
 print()
 rows = collections.OrderedDict()
 for n in names:
     c = json.load(open(f"{base}/{n}/census-walker_run_v1.json"))
     b = json.load(open(f"{base}/{n}/bench/walker_run_v1-sac.json"))
     r = b["rows"]
-    wall = [l for l in open(f"{base}/{n}/stdout.txt") if " wall " in l]
-    bounds = []; t = 0
-    for k, v in c["phase_wall_s"].items(): bounds.append((t, t + v, k)); t += v
-    phase = lambda e: next((k for a, z, k in bounds if a <= e["start_s"] < z), "after")
+    wall = [line for line in open(f"{base}/{n}/stdout.txt") if " wall " in line]
+    bounds, t = [], 0.0
+    for k, v in c["phase_wall_s"].items():
+        bounds.append((t, t + v, k))
+        t += v
+
+    def phase(e, bounds=bounds):
+        return next((k for a, z, k in bounds if a <= e["start_s"] < z), "after")
+
     compiles = [e for e in c["events"] if e["kind"] == "compile"]
-    of = lambda ph, f: [e["s"] for e in compiles if phase(e) == ph and e["fun"] == f]
+
+    def of(ph, f, compiles=compiles, phase=phase):
+        return [e["s"] for e in compiles if phase(e) == ph and e["fun"] == f]
+
     rows[n] = {
         "commit": b["machine"]["commit"],
         "the command's wall, with imports, s": wall[0].split()[2] if wall else "",
