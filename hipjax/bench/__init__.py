@@ -24,7 +24,8 @@ best call.
   updates in one scan (the same loop steps as the simulation ceiling).
 - matmul ceiling: float32 GFLOP/s of jitted [N, in] @ [in, out] matmuls for every Dense kernel
   shape of the agent (N = the update's rows), combined weighted by each shape's FLOPs; the
-  update's FLOPs from XLA's cost analysis, and achieved update GFLOP/s over that ceiling.
+  update's FLOPs from XLA's cost analysis (of compiles made only to be counted, at LLVM level 0,
+  which leaves the optimised HLO as it is), and achieved update GFLOP/s over that ceiling.
 - program: `program.train_chunk` (compiled ahead of time), loop steps * T / s and updates/s.
 - efficiency: (simulation seconds + update seconds) / program seconds for the same work (the
   ceilings' seconds scaled to K loop steps), per round.
@@ -40,7 +41,8 @@ best call.
   steps. Each row of n > 1 times chunks of K / 2n loop steps, scaled to K, so every call costs
   about half a 1-seed chunk; the sweep row is scaled alike. These rows are timed in the same
   rounds, after the other calls, in the last min(repeats, 3) of them; the 1-seed row is the
-  program row's calls of those rounds. The devices rows (2 runs) time chunks of K / 4 too, in a
+  program row's calls of those rounds. A seeds row starts from n states of the 1-seed program's
+  init, compiled already (`suite.runs_init`), not from a compile of its own. The devices rows (2 runs) time chunks of K / 4 too, in a
   subprocess whose 1-device program is the seeds 2 row's compiled chunk, loaded when it lowers to
   the same program, and report their ratio unscaled.
 
