@@ -42,9 +42,9 @@ best call.
   about half a 1-seed chunk; the sweep row is scaled alike. These rows are timed in the same
   rounds, after the other calls, in the last min(repeats, 3) of them; the 1-seed row is the
   program row's calls of those rounds. A seeds row starts from n states of the 1-seed program's
-  init, compiled already (`suite.runs_init`), not from a compile of its own. The devices rows (2 runs) time chunks of K / 4 too, in a
-  subprocess whose 1-device program is the seeds 2 row's compiled chunk, loaded when it lowers to
-  the same program, and report their ratio unscaled.
+  init, compiled already (`suite.runs_init`), not from a compile of its own. The devices rows
+  (2 runs) time chunks of K / 4 too, in a subprocess whose 1-device program is the seeds 2 row's
+  compiled chunk, loaded when it lowers to the same program, and report their ratio unscaled.
 
 Other row sets, each instead of these: `--render` (hipjax.bench.render), `--conv`
 (hipjax.bench.conv), `--precision` (hipjax.bench.precision: products, update and program in

@@ -136,7 +136,7 @@ def counting_compiler_options() -> dict | None:
     """XLA options for a compile that is only counted, never run: on the CPU, LLVM at level 0 and
     the elemental emitters. Cost analysis reads the optimised HLO, which these leave as it is
     (the same FLOPs and bytes, tests/test_bench.py), and the two one-update compiles of the
-    update ceiling's FLOPs took 0.9 s instead of 3.3 s (walker_run_v1 SAC on a Zen 1)."""
+    update ceiling's FLOPs took 0.9 s instead of 3.3 s (walker_run_v1 SAC on a Zen 5)."""
     if jax.default_backend() == "cpu":
         return {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
     return None
