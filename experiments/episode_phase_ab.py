@@ -2,16 +2,17 @@
 And does Brax's prefill, which shifts its epochs against our chunks, move the bench's ratio?
 
 Without its prefill (hipjax.bench.peer at c4681d5, since reverted), Brax's SAC read program / Brax
-0.89-0.94 at its schedule in two `--quick` runs, against 1.07-1.10 with it in two others, alternating,
-in one hour on one machine (a Zen 5). With the
-prefill (min_replay_size = members x warm-up steps), Brax's timed epochs start that many loop steps
-later in its episodes than our chunks do in ours. If a loop step's cost depends on where it falls in
-an episode (the walker upright or on the ground, its contacts), the pairs compare different work.
+0.89-0.94 at Brax's schedule in two `--quick` runs, against 1.07-1.10 with it in two others,
+alternating, within 17 minutes on one machine (a Zen 5). With the prefill (min_replay_size =
+members x warm-up steps), Brax's timed epochs start that many loop steps later in its episodes than
+our chunks do in ours. If a loop step's cost depends on where it falls in an episode (the walker
+upright or on the ground, its contacts), the pairs compare different work.
 
-This times our program in chunks of P loop steps (an episode is a whole number of them) after each
-epoch of Brax's SAC of P loop steps, as the bench pairs them (`peer.peer_rates`), once with Brax's
-prefill at `--prefill` loop steps and once without, each for R timed epochs. Each record row gives
-the loop steps the two covered, the episode phase, both seconds and their ratio.
+This times our program (at the config's own schedule, the paper's, not Brax's) in chunks of P loop
+steps (an episode is a whole number of them) after each epoch of Brax's SAC of P loop steps, as the
+bench pairs them (`peer.peer_rates`), once with Brax's prefill at `--prefill` loop steps and once
+without, each for R timed epochs. Each record row gives the loop steps the two covered, the episode
+phase, both seconds and their ratio; `brax_agent_steps_per_epoch` is summed over the members.
 
     python experiments/episode_phase_ab.py [--chunk 125] [--rounds 8] [--prefill 125] [--env walker_run_v1]
 
@@ -50,7 +51,7 @@ def main(argv=None) -> int:
     episode = program.family.episode_length
     t = len(program.train_members)
     timer, compile_s = measure.program_timer(program, jax.random.PRNGKey(0), with_eval_compile=False)
-    made = [0]                    # our chunks so far, the warm-up's included: chunk c covers [c P, (c + 1) P)
+    made = [0]                    # our timed chunks so far; the warm-up chunk before them covers [0, P)
 
     def program_call():
         made[0] += 1
@@ -59,11 +60,11 @@ def main(argv=None) -> int:
     settings = peer.peer_settings
     runs = {}
     for prefill in (args.prefill, 0):
+        first_ours = made[0] + 1              # our next chunk covers [first_ours P, (first_ours + 1) P)
         with mock.patch.object(peer, "peer_settings",
                                lambda p, n=prefill: {**settings(p), "min_replay_size": n * t}):
             rec = peer.peer_rates(program, args.rounds, beside={"program": program_call})
         rows = []
-        first_ours = made[0] - args.rounds + 1      # the chunk index of this run's first paired call
         for r, (brax_s, ours_s) in enumerate(zip(rec["seconds"], rec["beside_s"]["program"])):
             ours_start = (first_ours + r) * args.chunk
             brax_start = prefill + (r + 1) * args.chunk          # its epoch 0 holds the compile

@@ -185,33 +185,33 @@ def test_the_peer_schedule_program_starts_from_the_programs_init():
 
 def test_the_seeds_rows_start_from_the_programs_compiled_init():
     """A seeds row's state is made by the 1-seed program's init (`runs_init`): the init of one run
-    is the same computation in both programs (the row's fields are not read), and the stacked
-    state has the n-seed program's shapes. A program that differs in more is refused. The slow
-    devices test checks that this state lowers the chunk that the subprocess lowers from its own
-    init."""
+    is the same computation in both programs (the row's fields are not read), and run s is the
+    1-seed init of key s. Any other program is refused. The slow devices test checks that this
+    state lowers the chunk that the subprocess lowers from its own init."""
+    import copy
+
     import envs
-    from hipjax.bench.suite import runs_init, seeds_program
+    from hipjax.bench.suite import _avals, runs_init, seeds_program
     from hipjax.program import Program
 
     one = Program(bench.bench_config(PAPER, 20), envs.make("cartpole_swingup_v0"))
     two = seeds_program(one, 2)
-    assert (two.config.seeds, two.config.chunk_steps) == (2, 5) and two.family is one.family
+    assert (two.config.seeds, two.config.chunk_steps, two.config.warmup_steps) == (2, 5, 2) and two.family is one.family
     key = jax.random.PRNGKey(3)
     assert str(jax.make_jaxpr(one._init_seed, static_argnums=1)(key, None)) == \
         str(jax.make_jaxpr(two._init_seed, static_argnums=1)(key, None))
     state = runs_init(one, two, key)
-    expected = two.abstract_init(key)
-    assert jax.tree.structure(state) == jax.tree.structure(expected)
-    shapes = lambda tree: [(x.shape, x.dtype) for x in jax.tree.leaves(tree)]
-    assert shapes(state) == shapes(expected)
-    run_1 = one.init(jax.random.split(key, 2)[1])
-    for a, b in zip(jax.tree.leaves(state.seeds), jax.tree.leaves(run_1.seeds)):
-        np.testing.assert_array_equal(np.asarray(a)[1:], np.asarray(b))
-    bigger = Program(hipjax.replace(two.config, replay_capacity=2 * PAPER.replay_capacity), one.family)
-    with pytest.raises(ValueError, match="other shapes or dtypes"):
-        runs_init(one, bigger, key)
-    with pytest.raises(ValueError, match="a 1-run program"):
+    assert _avals(state) == _avals(two.abstract_init(key)) and int(state.step) == 0
+    for s, k in enumerate(jax.random.split(key, 2)):
+        for a, b in zip(jax.tree.leaves(state.seeds), jax.tree.leaves(one.init(k).seeds)):
+            np.testing.assert_array_equal(np.asarray(a)[s:s + 1], np.asarray(b))
+    hotter = Program(hipjax.replace(two.config, **{"sac.init_temperature": 0.5}), one.family)    # same shapes
+    with pytest.raises(ValueError, match=r"sac\.init_temperature"):
+        runs_init(one, hotter, key)
+    with pytest.raises(ValueError, match="a 1-run one_run"):
         runs_init(two, two, key)
+    with pytest.raises(ValueError, match="same family"):
+        runs_init(one, Program(two.config, copy.copy(one.family)), key)
 
 
 def test_a_shared_chunk_loads_only_into_the_program_it_was_compiled_from():
@@ -307,8 +307,8 @@ def test_update_flops_are_averaged_over_the_actor_schedule():
     assert critic_only < actor_step <= traced * 1.01
     assert mean == pytest.approx((actor_step + critic_only) / 2)
     assert "mean over the 2 loop steps" in note
-    # The counting compiles' cheap LLVM options leave XLA's optimised HLO, and so its count, as the
-    # options of a compile that runs give it (this suite's XLA_FLAGS are the cheap ones: set both).
+    # The counting compiles (LLVM level 0, and this suite's cheap XLA_FLAGS) count what a compile at
+    # XLA's defaults does: those set explicitly, since the suite's flags are the cheap ones.
     _, _, counted_as_run = schedule_flops(algo, PAPER, agent, batch, jax.random.PRNGKey(2), compiler_options={
         "xla_backend_optimization_level": 3, "xla_cpu_use_fusion_emitters": True})
     assert counted_as_run == [actor_step, critic_only]

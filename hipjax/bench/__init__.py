@@ -25,7 +25,7 @@ best call.
 - matmul ceiling: float32 GFLOP/s of jitted [N, in] @ [in, out] matmuls for every Dense kernel
   shape of the agent (N = the update's rows), combined weighted by each shape's FLOPs; the
   update's FLOPs from XLA's cost analysis (of compiles made only to be counted, at LLVM level 0,
-  which leaves the optimised HLO as it is), and achieved update GFLOP/s over that ceiling.
+  which acts after the optimised HLO that it reads), and achieved update GFLOP/s over that ceiling.
 - program: `program.train_chunk` (compiled ahead of time), loop steps * T / s and updates/s.
 - efficiency: (simulation seconds + update seconds) / program seconds for the same work (the
   ceilings' seconds scaled to K loop steps), per round.

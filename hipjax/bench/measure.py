@@ -133,12 +133,12 @@ def schedule_period(cfg: Config) -> int:
 
 
 def counting_compiler_options() -> dict | None:
-    """XLA options for a compile that is only counted, never run: on the CPU, LLVM at level 0 and
-    the elemental emitters. Cost analysis reads the optimised HLO, which these leave as it is
-    (the same FLOPs and bytes, tests/test_bench.py), and the two one-update compiles of the
-    update ceiling's FLOPs took 0.9 s instead of 3.3 s (walker_run_v1 SAC on a Zen 5)."""
+    """XLA options for a compile that is only counted, never run: on the CPU, LLVM at level 0.
+    Cost analysis reads the optimised HLO, and the level is LLVM's alone, after it (the elemental
+    emitters, ~2x cheaper again, change HLO passes too, so they are not used). The same FLOPs as a
+    compile at XLA's defaults: tests/test_bench.py."""
     if jax.default_backend() == "cpu":
-        return {"xla_backend_optimization_level": 0, "xla_cpu_use_fusion_emitters": False}
+        return {"xla_backend_optimization_level": 0}
     return None
 
 
@@ -148,7 +148,8 @@ def schedule_flops(algo, cfg: Config, agent, batch, key, compiler_options: dict 
     loop step traced, cost analysis counts each cond's larger branch (an actor step on every
     update); with it a constant, XLA drops the branch not taken, so each step of one period
     is compiled and counted on its own. Returns (mean, how, the count of each loop step).
-    The compiles take `compiler_options`, by default `counting_compiler_options()`."""
+    The compiles take `compiler_options`: None for `counting_compiler_options()`, {} for XLA's
+    defaults (the process's flags)."""
     options = counting_compiler_options() if compiler_options is None else compiler_options
     period = schedule_period(cfg)
     if period > 8:

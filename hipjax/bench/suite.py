@@ -120,21 +120,26 @@ def _avals(tree) -> tuple:
 
 
 def runs_init(one_run: Program, runs: Program, key) -> TrainState:
-    """An init state of `runs` (a program of n > 1 seeds, no sweep, on one_run's config but for the
-    chunk's length and the seed count) made by one_run's init, compiled already: run s is
+    """An init state of `runs`, the seeds row of n > 1 seeds of the 1-seed bench program `one_run`
+    (`seeds_program(one_run, n)`), made by one_run's init, compiled already: run s is
     one_run.init(key s of split(key, n)). The n-seed program's own init would be a compile of its
-    own (18 s of --quick's ~9 minutes on a Zen 1, experiments/bench_census.py). The runs start from
+    own (17.9 s of a --quick run on a Zen 1, experiments/bench_census.py). The runs start from
     other keys than runs.init(key)'s, by the same function: the init reads none of the fields that
-    the rows change (chunk_steps, steps, warmup_steps, seeds, eval and checkpoint periods). The
-    shapes and dtypes are checked against runs.init's (a trace, no compile)."""
-    n = runs.runs
-    if n < 2 or runs.config.sweep or one_run.runs != 1 or one_run.mesh is not None or runs.mesh is not None:
-        raise ValueError(f"runs_init: a 1-run program and a program of seeds only, on no mesh; got runs "
-                         f"{one_run.runs} and {n}, sweep {runs.config.sweep!r}")
+    the rows change (chunk_steps, steps, warmup_steps, seeds, eval and checkpoint periods;
+    tests/test_bench.py), and the shapes and dtypes are checked against runs.init's (a trace)."""
+    n = runs.config.seeds
+    if one_run.mesh is not None or runs.mesh is not None:
+        raise ValueError("runs_init: the bench's seeds rows run on one device; got a program over a mesh")
+    expected = seeds_program(one_run, n).config if one_run.runs == 1 and n > 1 else None
+    if expected is None or runs.config != expected or runs.family is not one_run.family:
+        differs = config_lib.differences(expected, runs.config) if expected is not None else {}
+        raise ValueError(f"runs_init: `runs` must be seeds_program(one_run, n) for a 1-run one_run and n > 1 "
+                         f"seeds, on the same family; got runs {one_run.runs} and {runs.runs}"
+                         + (f", config differences {differs}" if differs else ""))
     state = _stack_runs([one_run.init(k) for k in jax.random.split(key, n)])
     if _avals(state) != _avals(runs.abstract_init(key)):
         raise ValueError(f"runs_init: the {n}-seed program's init state has other shapes or dtypes than "
-                         f"{n} of the 1-seed program's; its config differs in more than the bench's row fields")
+                         f"{n} of the 1-seed program's")
     return state
 
 

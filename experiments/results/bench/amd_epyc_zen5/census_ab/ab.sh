@@ -1,5 +1,5 @@
 #!/bin/bash
-# A (c7f0bf8) then B (c4681d5) then A again: --quick under the census, each timed with its imports.
+# A (c7f0bf8), B (c4681d5), A, B: --quick under the census, one after the other, each timed with its imports.
 export MUJOCO_GL=egl
 run() {  # name dir out
   cd $2 && echo "== $1 start $(date -u +%H:%M:%S)"
