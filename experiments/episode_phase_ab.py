@@ -16,7 +16,8 @@ phase, both seconds and their ratio; `brax_agent_steps_per_epoch` is summed over
 
     python experiments/episode_phase_ab.py [--chunk 125] [--rounds 8] [--prefill 125] [--env walker_run_v1]
 
-Writes DIR/episode_phase-<env>.json (default DIR: experiments/results/bench/<machine>/episode_phase).
+Writes DIR/episode_phase-<env>.json (default DIR: experiments/results/bench/episode_phase; the records here were
+written with --out under /tmp and copied into experiments/results/bench/amd_epyc_zen5/).
 """
 
 from __future__ import annotations
