@@ -21,7 +21,10 @@ it), and the median of the rest. Each round runs every (program, width) once, in
 a ratio is the median of its per-round ratios.
 
     python experiments/original_side_by_side.py --runner /work/orig/run_original.sh [--rounds 3] [--precisions f32,bf16]
-        [--equal_parameters]
+        [--equal_parameters] [--pipeline]
+
+--pipeline adds hipjax with the one-step policy lag on two host devices (`--policy_lag true --pipeline
+true`): the same loop steps, updates and batches, the acting policy one update behind the data.
 """
 
 from __future__ import annotations
@@ -42,20 +45,31 @@ WARMUP, CHUNK = 200, 200
 CHUNK_LINE = re.compile(r"^CHUNK (\d+) loop_steps \[(\d+),(\d+)\] wall_s ([0-9.]+) env_steps_per_s ([0-9.]+)")
 
 
-def hipjax_command(width: int, precision: str, steps: int, out: str, encoder: str = "auto") -> list[str]:
+PIPELINE_FLAGS = ["--policy_lag", "true", "--pipeline", "true"]
+TWO_HOST_DEVICES = "--xla_force_host_platform_device_count=2"
+
+
+def hipjax_command(width: int, precision: str, steps: int, out: str, encoder: str = "auto",
+                   pipelined: bool = False) -> list[str]:
     return [sys.executable, "-m", "hipjax", "train", "--env", "walker_walk_v0", "--algo", "sac",
             "--update", "joint", "--batch_size", "32", "--sac.hidden", f"{width},{width}",
             "--sac.actor_update_period", "1", "--sac.target_update_period", "1",
             "--sac.init_temperature", "1.0", "--steps", str(steps), "--warmup_steps", str(WARMUP),
-            "--chunk_steps", str(CHUNK), "--sac.precision", precision, "--sac.encoder", encoder, "--out", out]
+            "--chunk_steps", str(CHUNK), "--sac.precision", precision, "--sac.encoder", encoder, "--out", out
+            ] + (PIPELINE_FLAGS if pipelined else [])
 
 
-def hipjax_chunk_rates(width: int, precision: str, steps: int, encoder: str = "auto") -> list[float]:
-    """env-steps/s of the chunks that end after warm-up + one chunk, from metrics.jsonl."""
+def hipjax_chunk_rates(width: int, precision: str, steps: int, encoder: str = "auto",
+                       pipelined: bool = False) -> list[float]:
+    """env-steps/s of the chunks that end after warm-up + one chunk, from metrics.jsonl. Pipelined:
+    the one-step policy lag on two host devices (`--pipeline`), in a process that has them."""
+    env = dict(os.environ)
+    if pipelined:
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {TWO_HOST_DEVICES}".strip()
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "run")
-        subprocess.run(hipjax_command(width, precision, steps, out, encoder), check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        subprocess.run(hipjax_command(width, precision, steps, out, encoder, pipelined), check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
         with open(os.path.join(out, "metrics.jsonl")) as f:
             rows = [json.loads(line) for line in f]
     return [r["env_steps_per_s"] for r in rows if r["step"] > WARMUP + CHUNK]
@@ -82,11 +96,17 @@ def main() -> None:
     ap.add_argument("--equal_parameters", action="store_true",
                     help="also run hipjax without φ (--sac.encoder none), the original's parameter count, in the "
                          "last of --precisions")
+    ap.add_argument("--pipeline", action="store_true",
+                    help="also run hipjax pipelined (--policy_lag true --pipeline true, two host devices) in each of "
+                         "--precisions, and (with --equal_parameters) without φ in the last")
     args = ap.parse_args()
     widths = [int(w) for w in args.widths.split(",")]
     precisions = args.precisions.split(",")
+    last = precisions[-1]
     programs = (["original"] + [f"hipjax {p}" for p in precisions]
-                + ([f"hipjax {precisions[-1]} no-φ"] if args.equal_parameters else []))
+                + ([f"hipjax {last} no-φ"] if args.equal_parameters else [])
+                + ([f"hipjax {p} pipelined" for p in precisions] if args.pipeline else [])
+                + ([f"hipjax {last} no-φ pipelined"] if args.pipeline and args.equal_parameters else []))
     medians = {(p, w): [] for p in programs for w in widths}
     torch_line = ""
     print(f"# {' '.join(sys.argv)}\n# commit {_commit()}, {time.strftime('%Y-%m-%d %H:%M %Z')}\n"
@@ -100,7 +120,8 @@ def main() -> None:
                 if p == "original":
                     rates, torch_line = original_chunk_rates(args.runner, w, args.steps)
                 else:
-                    rates = hipjax_chunk_rates(w, p.split()[1], args.steps, "none" if "no-φ" in p else "auto")
+                    rates = hipjax_chunk_rates(w, p.split()[1], args.steps, "none" if "no-φ" in p else "auto",
+                                               pipelined="pipelined" in p)
                 medians[p, w].append(statistics.median(rates))
                 print(f"round {r} width {w:4d} {p:12s} chunks {' '.join(f'{x:.1f}' for x in rates)} "
                       f"median {medians[p, w][-1]:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True)

@@ -22,7 +22,7 @@ JOINT_ONLY_ALGOS = tuple(name for name, entry in REGISTRY.items() if entry.joint
 UPDATE_SCHEDULES = ("per_task", "joint")
 # Fields a resumed run may change: how far it goes and how it reports (everything else would
 # make the continued run a different experiment from the one its first steps belong to).
-RESUMABLE_FIELDS = ("steps", "eval_every", "checkpoint_every", "tensorboard", "devices", "out")
+RESUMABLE_FIELDS = ("steps", "eval_every", "checkpoint_every", "tensorboard", "devices", "pipeline", "out")
 
 __all__ = ["ALGOS", "BaselineConfig", "ConfigError", "HiPBMDPConfig", "PEARLConfig", "knob"]
 
@@ -148,6 +148,10 @@ class Config:
                             "so the env step and the update are independent and XLA may run them at once; the "
                             "acting policy then lags the data by one step; measured slower on a 2-core CPU "
                             "(docs/speed.md)")
+    pipeline: bool = knob(False, "policy_lag's loop step on two devices at once: one acts and steps the envs while "
+                          "the other updates, and they swap the transition and the acting weights each step; "
+                          "needs policy_lag and two local devices (a CPU: XLA_FLAGS=--xla_force_host_platform_"
+                          "device_count=2), and holds the train state once per device (docs/speed.md)")
     update: str = knob("joint", "per_task: one update per training member per loop step, on its own samples "
                                 "(Algorithm 1); joint: one update on a task-stratified batch", choices=UPDATE_SCHEDULES)
     updates_per_step: int = knob(1, "gradient updates per loop step")
@@ -186,6 +190,12 @@ class Config:
              "must be >= 1 so the replay holds data before the first update"),
             ("warmup_steps", self.warmup_steps >= 1 or not self.policy_lag,
              "must be >= 1 with policy_lag: the first update reads the replay before that step's transition"),
+            ("pipeline", not self.pipeline or self.policy_lag,
+             "runs policy_lag's loop step (the update reads the replay before the step's transition): add "
+             "--policy_lag true"),
+            ("pipeline", not self.pipeline or self.devices in (None, 1),
+             f"takes two devices for one set of runs; sharding the runs over devices as well is not built: drop "
+             f"--devices {self.devices} or --pipeline"),
             ("hipbmdp.pairing", self.hipbmdp.pairing != "own_states" or self.update == "joint",
              "'own_states' pairs rows of a task-stratified batch and needs update='joint'"),
             ("update", self.algo not in JOINT_ONLY_ALGOS or self.update == "joint",

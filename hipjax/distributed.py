@@ -21,13 +21,15 @@ from hipjax.knobs import ConfigError
 AXIS = "runs"
 RUNS = P(AXIS)          # leaves [runs, ...] split over the mesh
 REPLICATED = P()
+PIPE = "pipe"           # config.pipeline's two devices: 0 acts and steps the envs, 1 updates
 
 
 def make_mesh(config, runs: int) -> Mesh | None:
     """The mesh the runs are sharded over; None for one device in one process. Refused when the
     runs do not divide over the devices, naming both numbers and the fix."""
     available = jax.device_count()
-    count = config.devices or available
+    # The pipeline's two devices serve one set of runs (pipeline_mesh).
+    count = config.devices or (1 if config.pipeline else available)
     if count > available:
         raise ConfigError(f"config field 'devices': {count} devices asked for, but this run sees {available} "
                           f"({jax.default_backend()}); use --devices {available} or fewer (on a CPU, "
@@ -43,6 +45,22 @@ def make_mesh(config, runs: int) -> Mesh | None:
     if count == 1 and jax.process_count() == 1:
         return None
     return Mesh(np.array(jax.devices()[:count]), (AXIS,))
+
+
+def pipeline_mesh(config) -> Mesh | None:
+    """config.pipeline's two devices, axis PIPE (None without it); refused, with the fix, where this
+    process has fewer than two."""
+    if not config.pipeline:
+        return None
+    local = jax.local_devices()
+    if jax.process_count() > 1:
+        raise ConfigError("config field 'pipeline': runs on two devices of one process; drop --pipeline for a "
+                          "multi-host run")
+    if len(local) < 2:
+        raise ConfigError(f"config field 'pipeline': needs two devices, and this process sees {len(local)} "
+                          f"({jax.default_backend()}); on a CPU set XLA_FLAGS=--xla_force_host_platform_device_count=2 "
+                          "(two host devices sharing its cores), or drop --pipeline")
+    return Mesh(np.array(local[:2]), (PIPE,))
 
 
 def over_runs(fn, runs: int):

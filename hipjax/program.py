@@ -22,6 +22,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.sharding import NamedSharding
 
 import envs
 from hipjax import algorithms, distributed, sweep
@@ -74,8 +75,15 @@ class Program:
         self.local_runs = self.runs // self.devices
         self.train_model, _ = family.members_model(self.train_members)
         self.rollouts = evaluate_lib.Rollouts(family, config.eval_episodes)
-        self.train_chunk = self._per_device(self._train_chunk, STATE_SPEC, (STATE_SPEC, distributed.RUNS),
-                                            donate=True)
+        self.pipe_mesh = distributed.pipeline_mesh(config)
+        if self.pipe_mesh is not None:
+            # Both devices run the chunk on the whole state (`_pipelined_iteration`) and end it alike.
+            self.train_chunk = jax.jit(jax.shard_map(
+                self._train_chunk, mesh=self.pipe_mesh, in_specs=(distributed.REPLICATED,),
+                out_specs=(distributed.REPLICATED, distributed.REPLICATED), check_vma=False), donate_argnums=0)
+        else:
+            self.train_chunk = self._per_device(self._train_chunk, STATE_SPEC, (STATE_SPEC, distributed.RUNS),
+                                                donate=True)
         self.evaluate = self._per_device(self._evaluate, STATE_SPEC, distributed.RUNS)
         self._init_jit = self._per_device(self._init, distributed.REPLICATED, STATE_SPEC)
         self._compiled = None
@@ -90,7 +98,10 @@ class Program:
     def init(self, key: jax.Array) -> TrainState:
         """Every run's state from one PRNG key (placed on the mesh when there is one)."""
         with sweep.refusing_structural(self.config):
-            return self._init_jit(distributed.replicated(self.mesh, jax.device_get(key)))
+            state = self._init_jit(distributed.replicated(self.mesh, jax.device_get(key)))
+        if self.pipe_mesh is not None:       # the same state on both of the pipeline's devices
+            state = jax.device_put(state, NamedSharding(self.pipe_mesh, distributed.REPLICATED))
+        return state
 
     def abstract_init(self, key: jax.Array) -> TrainState:
         """The shapes, dtypes and (over a mesh) shardings of `init(key)`, allocating nothing."""
@@ -182,25 +193,23 @@ class Program:
         agent, metrics = jax.lax.scan(one_update, agent, jax.random.split(key, cfg.updates_per_step))
         return agent, jax.tree.map(jnp.mean, metrics)
 
-    def _iteration(self, step, s: SeedState):
-        cfg, fam, algo = self.config, self.family, self.algo_for(s.hyper)
-        key, k_act, k_random, k_update = jax.random.split(s.key, 4)
-        obs = s.env.obs
-        policy_action = algo.act(s.agent, obs, s.env.member, k_act, False, s.acting)
+    def _action(self, algo, step, s: SeedState, k_act, k_random) -> jax.Array:
+        policy_action = algo.act(s.agent, s.env.obs, s.env.member, k_act, False, s.acting)
         random_action = jax.random.uniform(k_random, policy_action.shape, minval=-1.0, maxval=1.0)
-        action = jnp.where(step < cfg.warmup_steps, random_action, policy_action)
-        env = fam.step_members(self.train_model, s.env, action, auto_reset=False)   # reset: _train_chunk
-        transition = Transition(
-            obs=obs, action=action, reward=env.reward, next_obs=env.next_obs,
-            terminated=env.terminated.astype(jnp.float32), truncated=env.truncated.astype(jnp.float32),
-            member=env.member)
-        replay = replay_lib.add(s.replay, transition, episode_step=s.env.t)
+        return jnp.where(step < self.config.warmup_steps, random_action, policy_action)
 
+    @staticmethod
+    def _transition(s: SeedState, action, env: envs.FamilyState) -> Transition:
+        return Transition(obs=s.env.obs, action=action, reward=env.reward, next_obs=env.next_obs,
+                          terminated=env.terminated.astype(jnp.float32), truncated=env.truncated.astype(jnp.float32),
+                          member=env.member)
+
+    def _learn(self, algo, step, agent, sampled, acting, key):
+        """The loop step's updates on the replay `sampled`: none in warm-up, then the regular ones
+        (or, with warmup_burst, warmup_steps of them at once when warm-up ends)."""
+        cfg = self.config
         updating = step >= cfg.warmup_steps
-        # With policy_lag the update reads the replay before this step's transition: nothing of
-        # the env step feeds it, so XLA may run the two side by side (chunk_compiler_options).
-        sampled = s.replay if cfg.policy_lag else replay
-        updates = lambda agent, key: self._updates(algo, agent, sampled, s.acting, key, step)
+        updates = lambda agent, key: self._updates(algo, agent, sampled, acting, key, step)
         regular = lambda agent, key: cond_or_zero_metrics(updating, updates, agent, key)
         if cfg.warmup_burst and cfg.warmup_steps > 0:
             # The original's: when warm-up ends, warmup_steps updates at once (all at this loop step).
@@ -208,20 +217,100 @@ class Program:
                 agent, metrics = jax.lax.scan(updates, agent, jax.random.split(key, cfg.warmup_steps))
                 return agent, jax.tree.map(jnp.mean, metrics)
 
-            agent, metrics = jax.lax.cond(step == cfg.warmup_steps, burst, regular, s.agent, k_update)
-        else:
-            agent, metrics = regular(s.agent, k_update)
+            return jax.lax.cond(step == cfg.warmup_steps, burst, regular, agent, key)
+        return regular(agent, key)
 
-        done = env.terminated | env.truncated
-        episode_return = s.episode_return + env.reward
+    def _finish(self, algo, step, s: SeedState, env, agent, replay, transition: Transition, key, metrics):
+        """The loop step's state and metrics once its transition is stored and its update made."""
+        done = (transition.terminated + transition.truncated) > 0
+        episode_return = s.episode_return + transition.reward
         s = SeedState(env=env, agent=agent, replay=replay, key=key,
                       episode_return=jnp.where(done, 0.0, episode_return),
                       last_return=jnp.where(done, episode_return, s.last_return),
                       acting=algo.observe(agent, s.acting, transition), hyper=s.hyper)
-        actor_step = updating & periodic(step, cfg.sac.actor_update_period)
+        updating = step >= self.config.warmup_steps
+        actor_step = updating & periodic(step, self.config.sac.actor_update_period)
         metrics = dict(metrics, updated=updating.astype(jnp.float32), actor_updated=actor_step.astype(jnp.float32),
-                       reward=jnp.mean(env.reward))
+                       reward=jnp.mean(transition.reward))
         return s, metrics
+
+    def _iteration(self, step, s: SeedState):
+        fam, algo = self.family, self.algo_for(s.hyper)
+        key, k_act, k_random, k_update = jax.random.split(s.key, 4)
+        action = self._action(algo, step, s, k_act, k_random)
+        env = fam.step_members(self.train_model, s.env, action, auto_reset=False)   # reset: _train_chunk
+        transition = self._transition(s, action, env)
+        replay = replay_lib.add(s.replay, transition, episode_step=s.env.t)
+        # With policy_lag the update reads the replay before this step's transition: nothing of
+        # the env step feeds it (and the pipeline runs the two on two devices at once).
+        sampled = s.replay if self.config.policy_lag else replay
+        agent, metrics = self._learn(algo, step, s.agent, sampled, s.acting, k_update)
+        return self._finish(algo, step, s, env, agent, replay, transition, key, metrics)
+
+    def _pipelined_iteration(self, step, s: SeedState):
+        """policy_lag's loop step (`_iteration`) split over the pipeline's two devices
+        (config.pipeline), the same values up to float rounding: device 0 acts, with the acting
+        weights of the last update, and steps the envs, while device 1 updates on the replay
+        before this step's transition. Then device 0 sends the transition and device 1 the
+        acting weights. Both store the transition, so they hold the same replay, key, acting
+        state and episode returns; the env state is device 0's and the rest of the agent device
+        1's until the chunk's end (`_pipeline_merge`)."""
+        fam, algo = self.family, self.algo_for(s.hyper)
+        key, k_act, k_random, k_update = jax.random.split(s.key, 4)
+        simulator = jax.lax.axis_index(distributed.PIPE) == 0
+
+        def simulate(s):
+            action = self._action(algo, step, s, k_act, k_random)
+            return fam.step_members(self.train_model, s.env, action, auto_reset=False), action
+
+        def idle(s):
+            # Device 1 reads nothing of the envs; flags cleared, so its reset branch is never taken.
+            no = jnp.zeros_like(s.env.terminated)
+            return (s.env.replace(terminated=no, truncated=no),
+                    jnp.zeros(s.env.t.shape + (fam.action_size,), jnp.float32))
+
+        env, action = jax.lax.cond(simulator, simulate, idle, s)
+        learn = lambda agent, k: self._learn(algo, step, agent, s.replay, s.acting, k)
+        agent, metrics = cond_or_zero_metrics(~simulator, learn, s.agent, k_update)
+        # Both parts before either swap: a swap scheduled between them would make each device
+        # wait for the other's part, one after the other.
+        env, action, agent = jax.lax.optimization_barrier((env, action, agent))
+        own = (self._transition(s, action, env), s.env.t)
+        sent = jax.lax.ppermute(own, distributed.PIPE, [(0, 1)])
+        transition, episode_step = jax.tree.map(lambda mine, theirs: jnp.where(simulator, mine, theirs), own, sent)
+        leaves, treedef = jax.tree.flatten(agent)
+        read = self._acting_reads(algo, s, k_act)
+        fresh = iter(jax.lax.ppermute([x for x, r in zip(leaves, read) if r], distributed.PIPE, [(1, 0)]))
+        agent = treedef.unflatten([jnp.where(simulator, next(fresh), x) if r else x for x, r in zip(leaves, read)])
+        replay = replay_lib.add(s.replay, transition, episode_step=episode_step)
+        return self._finish(algo, step, s, env, agent, replay, transition, key, metrics)
+
+    def _acting_reads(self, algo, s: SeedState, key) -> tuple[bool, ...]:
+        """Per leaf of the agent, whether acting reads it (`algo.act` and `algo.observe`, from
+        their jaxpr): what the pipeline's updating device sends each loop step (the actor, not
+        the critics, targets or optimiser moments)."""
+        abstract = lambda tree: jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree)
+        leaves, treedef = jax.tree.flatten(s.agent)
+
+        def acting(leaves, s, key):
+            agent = treedef.unflatten(leaves)
+            action = algo.act(agent, s.env.obs, s.env.member, key, False, s.acting)
+            return action, algo.observe(agent, s.acting, self._transition(s, action, s.env))
+
+        jaxpr = jax.make_jaxpr(acting)(abstract(leaves), abstract(s), abstract(key)).jaxpr
+        read = {id(v) for eqn in jaxpr.eqns for v in eqn.invars} | {id(v) for v in jaxpr.outvars}
+        return tuple(id(v) in read for v in jaxpr.invars[:len(leaves)])
+
+    def _pipeline_merge(self, seeds: SeedState, metrics):
+        """At the chunk's end, device 0's env state to device 1 and device 1's agent and update
+        metrics to device 0: both then hold the whole state (the chunk's output is replicated)."""
+        simulator = jax.lax.axis_index(distributed.PIPE) == 0
+        env = jax.lax.ppermute(seeds.env, distributed.PIPE, [(0, 1)])
+        agent, learnt = jax.lax.ppermute((seeds.agent, metrics), distributed.PIPE, [(1, 0)])
+        pick = lambda on_simulator, on_learner: jax.tree.map(
+            lambda a, b: jnp.where(simulator, a, b), on_simulator, on_learner)
+        return (seeds.replace(env=pick(seeds.env, env), agent=pick(agent, seeds.agent)),
+                pick(learnt, metrics))
 
     def _vmaps_seeds(self) -> bool:
         """One run (per device) goes without the runs axis: under a size-1 vmap XLA's CPU
@@ -233,7 +322,8 @@ class Program:
 
     def _train_chunk(self, state: TrainState):
         vmapped = self._vmaps_seeds()
-        iteration = jax.vmap(self._iteration, in_axes=(None, 0)) if vmapped else self._iteration
+        one = self._pipelined_iteration if self.pipe_mesh is not None else self._iteration
+        iteration = jax.vmap(one, in_axes=(None, 0)) if vmapped else one
 
         def body(carry, _):
             step, seeds = carry
@@ -244,6 +334,8 @@ class Program:
 
         seeds = state.seeds if vmapped else jax.tree.map(lambda x: x[0], state.seeds)
         (step, seeds), metrics = jax.lax.scan(body, (state.step, seeds), None, length=self.config.chunk_steps)
+        if self.pipe_mesh is not None:
+            seeds, metrics = self._pipeline_merge(seeds, metrics)
         if not vmapped:
             seeds, metrics = jax.tree.map(lambda x: x[None], seeds), jax.tree.map(lambda x: x[:, None], metrics)
         masks = {"updated": metrics.pop("updated"), "actor": metrics.pop("actor_updated")}   # [K, S]

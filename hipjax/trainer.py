@@ -109,6 +109,7 @@ def build(config: Config) -> Program:
     env = config.env
     # An impossible device layout is refused before the family's build (seconds of MuJoCo compiles).
     distributed.make_mesh(config, config.runs)
+    distributed.pipeline_mesh(config)
     try:
         family = envs.make(env.name, fidelity=env.fidelity, action_repeat=env.action_repeat,
                            episode_length=env.episode_length, sticky_p=env.sticky_p, obs=env.obs,

@@ -362,6 +362,20 @@ def test_warmup_burst_policy_lag_and_the_protocol_hooks_the_program_runs_through
     assert copies[True] == copies[False]
 
 
+def test_the_pipeline_sends_the_actor_and_encoder_each_loop_step_not_the_critics_targets_or_moments(program):
+    """What acting reads of the agent (`Program._acting_reads`, from act's and observe's jaxpr) is
+    what the pipeline's updating device sends every loop step: for SAC with φ, every leaf of the
+    actor and of φ, and nothing else (the critics, the targets, α, the optimisers' moments)."""
+    seeds = jax.eval_shape(program._init, jax.random.PRNGKey(0)).seeds
+    one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), seeds)
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    read = program._acting_reads(program.algo, one, key)
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(one.agent)[0]]
+    sent = {p for p, r in zip(paths, read, strict=True) if r}
+    acting = {p for p in paths if p.startswith((".actor_params", ".encoder_params"))}
+    assert acting and sent == acting, sorted(sent ^ acting)
+
+
 def test_resume_without_a_checkpoint_and_out_on_a_used_directory_are_refused(tmp_path):
     """Neither compiles nor writes: the checks come before any work."""
     empty = tmp_path / "empty"

@@ -197,6 +197,82 @@ def test_a_sweep_trains_every_point_as_its_own_run_in_one_program_shards_over_de
         trainer.memory_check(program, jax.random.PRNGKey(0), available=int(need * 0.7))
 
 
+def test_the_pipeline_is_refused_without_the_lag_with_runs_over_devices_and_on_one_device(monkeypatch):
+    """Each refusal names the fix; the device count is checked before the family's build."""
+    with pytest.raises(ConfigError, match=r"pipeline.*add --policy_lag true"):
+        config_lib.replace(TINY, pipeline=True)
+    with pytest.raises(ConfigError, match=r"pipeline.*drop --devices 2 or --pipeline"):
+        config_lib.replace(TINY, pipeline=True, policy_lag=True, devices=2)
+
+    def no_family(*args, **kwargs):
+        raise AssertionError("the pipeline's device refusal came after the family's build")
+
+    monkeypatch.setattr(trainer.envs, "make", no_family)
+    assert jax.device_count() == 1
+    with pytest.raises(ConfigError, match=r"needs two devices, and this process sees 1 \(cpu\); on a CPU set "
+                                          r"XLA_FLAGS=--xla_force_host_platform_device_count=2"):
+        trainer.build(config_lib.replace(TINY, pipeline=True, policy_lag=True))
+
+
+PIPELINE_SCRIPT = textwrap.dedent("""
+    import os, sys, jax, numpy as np, hipjax
+    from hipjax import config as config_lib
+    sys.path.insert(0, sys.argv[2])
+    from test_scale import TINY
+    assert jax.device_count() == 2
+    lag = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1)
+    for name, cfg in (("lag", lag), ("pipeline", config_lib.replace(lag, pipeline=True))):
+        out = os.path.join(sys.argv[1], name)
+        result = hipjax.train(config_lib.replace(cfg, out=out), progress=False)
+        state = result.state
+        if name == "pipeline":
+            # Both devices end each chunk with the whole state, alike.
+            for leaf in jax.tree.leaves(state):
+                assert leaf.sharding.is_fully_replicated and len(leaf.sharding.device_set) == 2
+                first, second = (np.asarray(s.data) for s in leaf.addressable_shards)
+                assert np.array_equal(first, second, equal_nan=True)
+        else:
+            assert len(state.seeds.key.sharding.device_set) == 1
+        np.savez(os.path.join(out, "state.npz"), *jax.tree.leaves(jax.device_get(state)))
+""")
+
+
+@pytest.mark.slow
+def test_the_pipeline_computes_the_lagged_programs_run_on_two_devices_and_its_checkpoint_restores_on_one(tmp_path):
+    """Two chunks of `pipeline` (device 0 steps the envs while device 1 updates, swapping the
+    transition and the acting weights every loop step) against policy_lag's one-device program,
+    both trained by `hipjax.train` in a subprocess with two forced CPU devices: the same replay,
+    agent, env state, metrics and evaluations up to float rounding (the two are separate compiles).
+    The pipelined run's checkpoint restores here, on one device, for its config without the pipeline
+    (`pipeline` may change on --resume)."""
+    out = subprocess.run([sys.executable, "-c", PIPELINE_SCRIPT, str(tmp_path), os.path.dirname(__file__)],
+                         env=_forced_host_devices(2), capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    loaded = {name: np.load(tmp_path / name / "state.npz") for name in ("lag", "pipeline")}
+    lag, pipe = ([f[f"arr_{i}"] for i in range(len(f.files))] for f in loaded.values())
+    assert len(lag) == len(pipe)
+    for a, b in zip(lag, pipe):
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
+        else:
+            np.testing.assert_array_equal(b, a)        # steps, keys, replay positions, members
+    records_of = {name: (runlog.read(str(tmp_path / name), "metrics"), runlog.read(str(tmp_path / name), "eval"))
+                  for name in ("lag", "pipeline")}
+    (lag_metrics, lag_evals), (pipe_metrics, pipe_evals) = records_of["lag"], records_of["pipeline"]
+    assert [m["step"] for m in pipe_metrics] == [20, 40]
+    for m_lag, m_pipe in zip(lag_metrics, pipe_metrics, strict=True):
+        for name in ("critic_loss", "actor_loss", "reward"):
+            np.testing.assert_allclose(m_pipe["per_seed"][name], m_lag["per_seed"][name], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(pipe_evals[-1]["returns"], lag_evals[-1]["returns"], rtol=1e-4, atol=1e-3)
+    run = str(tmp_path / "pipeline")
+    config = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1, out=run)   # pipeline off
+    program = trainer.build(config)
+    restored = checkpoint.restore(checkpoint.manager(run), program.abstract_init(jax.random.PRNGKey(0)), config)
+    assert len(restored.seeds.key.sharding.device_set) == 1
+    for saved, back in zip(pipe, jax.tree.leaves(restored), strict=True):
+        np.testing.assert_array_equal(np.asarray(back), saved)
+
+
 TINY_FLAGS = ["--env", "cartpole_swingup_v0", "--env.episode_length", "25", "--env.train_members", "0,2,3",
               "--chunk_steps", "20", "--eval_every", "20", "--checkpoint_every", "20", "--warmup_steps", "10",
               "--batch_size", "8", "--replay_capacity", "32", "--seeds", "2", "--eval_episodes", "1",
