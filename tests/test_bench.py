@@ -22,8 +22,9 @@ TINY = hipjax.Config(
 # The paper's schedule (the config's defaults) on TINY: actor and target every 2nd loop step.
 PAPER = hipjax.replace(TINY, **{name: hipjax.config.get(hipjax.Config(), name) for name in bench.suite.PEER_SCHEDULE})
 ROWS = ("simulation ceiling", "update ceiling", "matmul ceiling", "program", "efficiency", "peer",
-        "program, peer schedule", "compile", "seeds 1", "seeds 2", "sweep 2", "speed, devices 2 / 1")
-UNMEASURED = ("speed, devices 2 / 1",)            # only outside --quick
+        "program, peer schedule", "compile", "seeds 1", "seeds 2", "sweep 2", "speed, devices 2 / 1",
+        "speed, pipeline / 1 device")
+UNMEASURED = ("speed, devices 2 / 1", "speed, pipeline / 1 device")            # only outside --quick
 
 
 # Session scope: built once per worker even where a scheduler interleaves files (minutes of compiles).
@@ -165,7 +166,10 @@ def test_without_the_peer_rounds_are_interleaved_and_the_devices_rows_load_the_s
     assert devices["loop_steps"] == rows["seeds"][1]["loop_steps"] == 5 and devices["devices"] == 2
     assert devices["ratios"] == [a / b for a, b in zip(devices["seconds"]["1"], devices["seconds"]["2"])]
     assert len(devices["ratios"]) == 3
-    assert "speed, devices 2 / 1" in [r["name"] for r in record["table"]]
+    assert devices["compile_chunk_s"]["pipeline"] > 0
+    seconds = devices["seconds"]
+    assert devices["pipeline_ratios"] == [a / b for a, b in zip(seconds["1"], seconds["pipeline"])]
+    assert {"speed, devices 2 / 1", "speed, pipeline / 1 device"} <= {r["name"] for r in record["table"]}
 
 
 def test_the_peer_schedule_program_starts_from_the_programs_init():

@@ -1,5 +1,7 @@
 """The bench's scale rows: a sweep of n values trained in one program against n seeds (one
-compile each; the per-run cost), and the same two runs on one and on two devices.
+compile each; the per-run cost), and the same two runs on one device, sharded over two, and
+pipelined on two (`pipeline`: one device steps the envs while the other updates, with the
+one-step policy lag).
 
 The devices rows run in a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=2:
 host devices are threads of one CPU sharing its cores, so they measure how two device programs use
@@ -63,9 +65,10 @@ class SharedChunk:
 
 
 def devices_rows(cfg: Config, repeats: int, timeout_s: float = 1800, shared: SharedChunk | None = None) -> dict:
-    """{"seconds": {1: [...], 2: [...]}, "ratios": [...], ...} of a 2-run program (seeds 2) on one
-    and two forced host devices, timed in interleaved rounds in one subprocess. `shared`: the
-    1-device chunk compiled already in this process (the seeds 2 row's)."""
+    """{"seconds": {1: [...], 2: [...], "pipeline": [...]}, "ratios": [...], "pipeline_ratios": [...],
+    ...} of a 2-run program (seeds 2) on one device, sharded over two forced host devices, and
+    pipelined on two, timed in interleaved rounds in one subprocess. `shared`: the 1-device chunk
+    compiled already in this process (the seeds 2 row's)."""
     env = {**os.environ, "XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") +
                                        " --xla_force_host_platform_device_count=2").strip()}
     with tempfile.TemporaryDirectory(prefix="hipjax-devices-") as tmp:
@@ -88,6 +91,7 @@ def _devices_main(config_json: str, repeats: int, shared: SharedChunk | None = N
     cfg = config_lib.replace(Config.from_dict(json.loads(config_json)), seeds=2, sweep=None)
     family = trainer.build(config_lib.replace(cfg, devices=1)).family
     programs = {d: Program(config_lib.replace(cfg, devices=d), family) for d in (1, 2)}
+    programs["pipeline"] = Program(config_lib.replace(cfg, devices=1, policy_lag=True, pipeline=True), family)
     key = jax.random.PRNGKey(cfg.seed)
     timers, compiles, chunk_1 = {}, {}, "compiled here"
     for d, program in programs.items():
@@ -108,8 +112,10 @@ def _devices_main(config_json: str, repeats: int, shared: SharedChunk | None = N
         del state, lowered, chunk
     samples = interleaved(timers, repeats)
     ratios = [one / two for one, two in zip(samples[1], samples[2])]
+    pipeline_ratios = [one / piped for one, piped in zip(samples[1], samples["pipeline"])]
     print(json.dumps({"runs": 2, "loop_steps": cfg.chunk_steps, "cores": os.cpu_count(), "devices": jax.device_count(),
                       "seconds": {d: s for d, s in samples.items()}, "ratios": ratios, "ratio": median(ratios),
+                      "pipeline_ratios": pipeline_ratios, "pipeline_ratio": median(pipeline_ratios),
                       "rates": {d: program_rates(programs[d], samples[d])["env_steps_per_s"] for d in programs},
                       "compile_chunk_s": compiles, "chunk_1_device": chunk_1}))
 

@@ -419,8 +419,14 @@ def run(config: Config, *, steps: int | None = None, quick: bool = False, peer: 
                           f"forced host devices against 1 device, median of "
                           f"{len(devices['ratios'])} rounds ({_span(devices['ratios'])}); "
                           + DEVICES_NOTE.format(**devices)))
+        table.append(_row("speed, pipeline / 1 device", devices["pipeline_ratio"], "x",
+                          f"the same 2 runs with the one-step policy lag pipelined on the 2 forced host devices "
+                          f"(--policy_lag true --pipeline true: one steps the envs while the other updates) against "
+                          f"the unlagged program on 1 device, median of {len(devices['pipeline_ratios'])} rounds "
+                          f"({_span(devices['pipeline_ratios'])})"))
     elif devices:
         table.append(_row("speed, devices 2 / 1", None, "x", devices["skipped"]))
+        table.append(_row("speed, pipeline / 1 device", None, "x", devices["skipped"]))
     record["table"] = table
     record["phase_wall_s"] = phases
 
