@@ -7,6 +7,10 @@ A run is one seed at one point of the sweep (`hipjax.sweep`): the runs axis is s
 points, each run's swept values are leaves of its state, and over several devices the axis is
 sharded (`hipjax.distributed`), each device running its own runs.
 
+With `pipeline` (and `policy_lag`), the chunk runs on two devices at once: one acts and steps the
+envs while the other updates, and they swap the transition and the acting weights every loop step
+(`_pipelined_iteration`).
+
 The loop-step counter lives outside the seed axis: every seed is at the same step, so the
 warm-up switch and the agents' periodic actor and target steps (driven by the same counter) are
 real `lax.cond`s even with seeds vmapped (a batched predicate would make XLA compute both
