@@ -234,6 +234,17 @@ PIPELINE_SCRIPT = textwrap.dedent("""
         else:
             assert len(state.seeds.key.sharding.device_set) == 1
         np.savez(os.path.join(out, "state.npz"), *jax.tree.leaves(jax.device_get(state)))
+    # Every algorithm's pipelined chunk traces, with a sweep (each run's own hyper-parameters).
+    from hipjax import algorithms, presets, trainer
+    from hipjax.program import Program
+    family = None
+    for algo in algorithms.ALGOS:
+        cfg = presets.preset("cpu", env="cartpole_swingup_v0", algo=algo, seeds=2, devices=1, policy_lag=True,
+                             pipeline=True, sweep="sac.actor_lr=0.001,0.01")
+        family = family or trainer.build(cfg).family
+        program = Program(cfg, family)
+        jax.eval_shape(program.train_chunk, program.abstract_init(jax.random.PRNGKey(0)))
+        print("traced", algo)
 """)
 
 
@@ -243,11 +254,13 @@ def test_the_pipeline_computes_the_lagged_programs_run_on_two_devices_and_its_ch
     transition and the acting weights every loop step) against policy_lag's one-device program,
     both trained by `hipjax.train` in a subprocess with two forced CPU devices: the same replay,
     agent, env state, metrics and evaluations up to float rounding (the two are separate compiles).
+    There, every algorithm's pipelined chunk traces too, with a sweep.
     The pipelined run's checkpoint restores here, on one device, for its config without the pipeline
     (`pipeline` may change on --resume)."""
     out = subprocess.run([sys.executable, "-c", PIPELINE_SCRIPT, str(tmp_path), os.path.dirname(__file__)],
                          env=_forced_host_devices(2), capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
+    assert [line.split()[1] for line in out.stdout.splitlines() if line.startswith("traced")] == list(algorithms.ALGOS)
     loaded = {name: np.load(tmp_path / name / "state.npz") for name in ("lag", "pipeline")}
     lag, pipe = ([f[f"arr_{i}"] for i in range(len(f.files))] for f in loaded.values())
     assert len(lag) == len(pipe)
