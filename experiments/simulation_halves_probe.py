@@ -5,7 +5,7 @@ rounds: one vmap over the four (the program's way); two halves of two members, e
 own, independent of each other; and one scan whose body steps the two halves apart. If XLA ran
 independent parts side by side on the two cores, the halves would be faster.
 
-    python experiments/simulation_halves_probe.py [ENV] [K] [ROUNDS] > experiments/results/bench/<machine>/simulation_halves.txt
+    python experiments/simulation_halves_probe.py [ENV] [K] [ROUNDS] > RECORD.txt
 """
 import statistics
 import sys
