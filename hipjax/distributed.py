@@ -28,6 +28,9 @@ def make_mesh(config, runs: int) -> Mesh | None:
     """The mesh the runs are sharded over; None for one device in one process. Refused when the
     runs do not divide over the devices, naming both numbers and the fix."""
     available = jax.device_count()
+    if config.pipeline and jax.process_count() > 1:
+        raise ConfigError("config field 'pipeline': runs on two devices of one process; drop --pipeline for a "
+                          "multi-host run")
     # The pipeline's two devices serve one set of runs (pipeline_mesh).
     count = config.devices or (1 if config.pipeline else available)
     if count > available:
@@ -49,13 +52,10 @@ def make_mesh(config, runs: int) -> Mesh | None:
 
 def pipeline_mesh(config) -> Mesh | None:
     """config.pipeline's two devices, axis PIPE (None without it); refused, with the fix, where this
-    process has fewer than two."""
+    process has fewer than two (and across hosts by `make_mesh`, which runs first)."""
     if not config.pipeline:
         return None
     local = jax.local_devices()
-    if jax.process_count() > 1:
-        raise ConfigError("config field 'pipeline': runs on two devices of one process; drop --pipeline for a "
-                          "multi-host run")
     if len(local) < 2:
         raise ConfigError(f"config field 'pipeline': needs two devices, and this process sees {len(local)} "
                           f"({jax.default_backend()}); on a CPU set XLA_FLAGS=--xla_force_host_platform_device_count=2 "

@@ -90,8 +90,10 @@ def _devices_main(config_json: str, repeats: int, shared: SharedChunk | None = N
 
     cfg = config_lib.replace(Config.from_dict(json.loads(config_json)), seeds=2, sweep=None)
     family = trainer.build(config_lib.replace(cfg, devices=1)).family
-    programs = {d: Program(config_lib.replace(cfg, devices=d), family) for d in (1, 2)}
-    programs["pipeline"] = Program(config_lib.replace(cfg, devices=1, policy_lag=True, pipeline=True), family)
+    plain = config_lib.replace(cfg, policy_lag=False, pipeline=False)       # the rows' baselines, unlagged
+    programs = {d: Program(config_lib.replace(plain, devices=d), family) for d in (1, 2)}
+    programs["pipeline"] = Program(config_lib.replace(plain, devices=1, policy_lag=True, pipeline=True,
+                                                      warmup_steps=max(1, cfg.warmup_steps)), family)
     key = jax.random.PRNGKey(cfg.seed)
     timers, compiles, chunk_1 = {}, {}, "compiled here"
     for d, program in programs.items():
