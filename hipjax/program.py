@@ -58,6 +58,17 @@ class TrainState:
 STATE_SPEC = TrainState(step=distributed.REPLICATED, seeds=distributed.RUNS)
 
 
+def _is_simulator() -> jax.Array:
+    """On the pipeline's devices: True on device 0 (it steps the envs), False on device 1 (it updates)."""
+    return jax.lax.axis_index(distributed.PIPE) == 0
+
+
+def _pick(on_simulator, on_learner):
+    """Per leaf, the simulator's value on device 0 and the learner's on device 1."""
+    simulator = _is_simulator()
+    return jax.tree.map(lambda a, b: jnp.where(simulator, a, b), on_simulator, on_learner)
+
+
 def _tree_all_finite(tree) -> jax.Array:
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)
               if jnp.issubdtype(x.dtype, jnp.floating)]
@@ -261,7 +272,7 @@ class Program:
         1's until the chunk's end (`_pipeline_merge`)."""
         fam, algo = self.family, self.algo_for(s.hyper)
         key, k_act, k_random, k_update = jax.random.split(s.key, 4)
-        simulator = jax.lax.axis_index(distributed.PIPE) == 0
+        simulator = _is_simulator()
 
         def simulate(s):
             action = self._action(algo, step, s, k_act, k_random)
@@ -281,11 +292,11 @@ class Program:
         env, action, agent = jax.lax.optimization_barrier((env, action, agent))
         own = (self._transition(s, action, env), s.env.t)
         sent = jax.lax.ppermute(own, distributed.PIPE, [(0, 1)])
-        transition, episode_step = jax.tree.map(lambda mine, theirs: jnp.where(simulator, mine, theirs), own, sent)
+        transition, episode_step = _pick(own, sent)
         leaves, treedef = jax.tree.flatten(agent)
         read = self._acting_reads(algo, s, k_act)
         fresh = iter(jax.lax.ppermute([x for x, r in zip(leaves, read) if r], distributed.PIPE, [(1, 0)]))
-        agent = treedef.unflatten([jnp.where(simulator, next(fresh), x) if r else x for x, r in zip(leaves, read)])
+        agent = treedef.unflatten([_pick(next(fresh), x) if r else x for x, r in zip(leaves, read)])
         replay = replay_lib.add(s.replay, transition, episode_step=episode_step)
         return self._finish(algo, step, s, env, agent, replay, transition, key, metrics)
 
@@ -308,13 +319,9 @@ class Program:
     def _pipeline_merge(self, seeds: SeedState, metrics):
         """At the chunk's end, device 0's env state to device 1 and device 1's agent and update
         metrics to device 0: both then hold the whole state (the chunk's output is replicated)."""
-        simulator = jax.lax.axis_index(distributed.PIPE) == 0
         env = jax.lax.ppermute(seeds.env, distributed.PIPE, [(0, 1)])
         agent, learnt = jax.lax.ppermute((seeds.agent, metrics), distributed.PIPE, [(1, 0)])
-        pick = lambda on_simulator, on_learner: jax.tree.map(
-            lambda a, b: jnp.where(simulator, a, b), on_simulator, on_learner)
-        return (seeds.replace(env=pick(seeds.env, env), agent=pick(agent, seeds.agent)),
-                pick(learnt, metrics))
+        return seeds.replace(env=_pick(seeds.env, env), agent=_pick(agent, seeds.agent)), _pick(learnt, metrics)
 
     def _vmaps_seeds(self) -> bool:
         """One run (per device) goes without the runs axis: under a size-1 vmap XLA's CPU
