@@ -35,7 +35,7 @@ import sys
 import jax
 
 import hipjax
-from hipjax import trainer
+from hipjax import distributed, trainer
 from hipjax.bench import measure, timing
 from hipjax.bench.precision import ORIGINAL_SCHEDULE
 from hipjax.bench.suite import PEER_SCHEDULE
@@ -54,35 +54,45 @@ def main() -> None:
     ap.add_argument("--encoder", default="auto", choices=("auto", "none"))
     ap.add_argument("--steps", type=int, default=200, help="K, loop steps per timed call")
     ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="which of " + ",".join(VARIANTS))
+    ap.add_argument("--parts", default="true", choices=("true", "false"), help="time the simulation and update alone")
     ap.add_argument("--out", default=os.path.join("experiments", "results", "bench"))
     args = ap.parse_args()
+    variants = {name: VARIANTS[name] for name in args.variants.split(",")}
     base = hipjax.replace(hipjax.Config(), **{**SCHEDULES[args.schedule], "sac.hidden": (args.width,) * 2,
                                               "sac.precision": args.precision, "sac.encoder": args.encoder,
                                               "devices": 1})
     key = jax.random.PRNGKey(0)
     timers, compiles, programs = {}, {}, {}
-    for name, overrides in VARIANTS.items():
+    for name, overrides in variants.items():
         programs[name] = trainer.build(measure.bench_config(hipjax.replace(base, **overrides), args.steps))
         timers[name], compiles[name] = measure.program_timer(programs[name], key, with_eval_compile=False)
         print(f"{name:<10} chunk compile {compiles[name]['compile_chunk_s']:.1f} s", flush=True)
-    plain = programs["plain"]
-    timers["simulation alone"] = measure.simulation_timer(plain, args.steps, key)
-    timers["update alone"] = measure.update_timer(plain, args.steps, key)[0]
+    first = next(iter(programs.values()))
+    if args.parts == "true":
+        timers["simulation alone"] = measure.simulation_timer(first, args.steps, key)
+        timers["update alone"] = measure.update_timer(first, args.steps, key)[0]
     samples = timing.interleaved(timers, args.rounds)
     ms = {n: [1e3 * s / args.steps for s in v] for n, v in samples.items()}
-    per_round = {f"plain / {n}": [a / b for a, b in zip(ms["plain"], ms[n])] for n in ("lag", "pipeline")}
-    per_round["lag / pipeline"] = [a / b for a, b in zip(ms["lag"], ms["pipeline"])]
-    per_round["max(simulation, update) / pipeline"] = [
-        max(s, u) / p for s, u, p in zip(ms["simulation alone"], ms["update alone"], ms["pipeline"])]
-    per_round["(simulation + update) / plain"] = [
-        (s + u) / p for s, u, p in zip(ms["simulation alone"], ms["update alone"], ms["plain"])]
-    members = len(plain.train_members)
+    ratio = lambda a, b: [x / y for x, y in zip(a, b)]
+    per_round = {f"{a} / {b}": ratio(ms[a], ms[b]) for a, b in (("plain", "lag"), ("plain", "pipeline"),
+                                                                ("lag", "pipeline")) if a in ms and b in ms}
+    if "simulation alone" in ms:
+        parts = list(zip(ms["simulation alone"], ms["update alone"]))
+        if "pipeline" in ms:
+            per_round["max(simulation, update) / pipeline"] = [max(s, u) / p
+                                                               for (s, u), p in zip(parts, ms["pipeline"])]
+        if "plain" in ms:
+            per_round["(simulation + update) / plain"] = [(s + u) / p for (s, u), p in zip(parts, ms["plain"])]
+    members = len(first.train_members)
+    pool = distributed.cpu_pool_threads()
     command = "python " + " ".join(sys.argv)
     lines = [f"# The pipeline beside the plain and the lagged program ({args.schedule} schedule, width {args.width}, "
              f"{args.precision}, encoder {args.encoder})", "",
              f"`{command}` at commit {timing._commit()}, {timing.machine_info()['cpu']}, "
-             f"{jax.device_count()} host devices. K = {args.steps} loop steps per call, {args.rounds} interleaved "
-             f"rounds, {members} training members, one seed.", "",
+             f"{jax.device_count()} host devices, an intra-op pool of {pool} threads on {distributed.usable_cores()} "
+             f"cores. K = {args.steps} loop steps per call, {args.rounds} interleaved rounds, {members} training "
+             "members, one seed.", "",
              "| call | ms per loop step, median (min-max) | env-steps/s at the median |", "|---|---|---:|"]
     for n, v in ms.items():
         lines.append(f"| {n} | {statistics.median(v):.3f} ({min(v):.3f}-{max(v):.3f}) | "
@@ -94,7 +104,7 @@ def main() -> None:
     print(text)
     record = {"command": command, "commit": timing._commit(), "machine": timing.machine_info(),
               "schedule": args.schedule, "width": args.width, "precision": args.precision, "encoder": args.encoder,
-              "K": args.steps, "rounds": args.rounds, "members": members, "compile_s": compiles,
+              "K": args.steps, "rounds": args.rounds, "members": members, "pool_threads": pool, "compile_s": compiles,
               "ms_per_loop_step": ms, "ratios_per_round": per_round}
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"pipeline-{args.schedule}-w{args.width}-{args.precision}-{args.encoder}")

@@ -7,6 +7,8 @@ joint update of 4 x 32 rows, actor and target every step) at width W, timed in i
 - on device 1 of two, device 0 idle (its branch of a `lax.cond` does nothing), no exchange;
 - the same, with device 0 meeting device 1 at a `ppermute` of one scalar after every update, as
   the pipeline's simulator does once it has stepped the envs.
+Beside each, the CPU time each thread of the process used (`timing.with_thread_cpu`): whether the
+waiting device spins, and whether the update alone works on both cores.
 
     python experiments/pipeline_wait_probe.py [--width 1024] [--precision f32] [--updates 50] [--rounds 5]
 
@@ -84,13 +86,24 @@ def main() -> None:
     timers = {"on device 1, device 0 idle, no exchange": on_device_1(False),
               "on device 1, device 0 waiting at a ppermute each update": on_device_1(True)}
     timers["on one device alone"] = timing.timer(lambda c: run(c, batch), (agent, key))     # donates `agent`
-    samples = timing.interleaved(timers, args.rounds)
+    cpu: dict[str, list] = {name: [] for name in timers}
+    samples = timing.interleaved({name: timing.with_thread_cpu(call, cpu[name]) for name, call in timers.items()},
+                                 args.rounds)
     lines = [f"# python {' '.join(sys.argv)}", f"# commit {timing._commit()}; {timing.machine_info()['cpu']}, "
-             f"{jax.device_count()} host devices; {n} updates per call, {args.rounds} interleaved rounds"]
+             f"{jax.device_count()} host devices, {os.cpu_count()} cores; {n} updates per call, "
+             f"{args.rounds} interleaved rounds",
+             "# CPU: user + system seconds of each thread during the call (/proc/self/task), per update; the "
+             "threads that used at least 1 ms per update, busiest first"]
     for name, seconds in samples.items():
         ms = [1e3 * s / n for s in seconds]
+        per_thread = {t: statistics.median(1e3 * r.get(t, ("", 0.0))[1] / n for r in cpu[name])
+                      for t in cpu[name][-1]}
+        names = cpu[name][-1]
+        total = statistics.median(1e3 * sum(c for _, c in r.values()) / n for r in cpu[name])
+        busy = sorted((t for t in per_thread if per_thread[t] >= 1.0), key=lambda t: -per_thread[t])
         lines.append(f"{name:<56} ms per update: median {statistics.median(ms):.2f} "
-                     f"(rounds {' '.join(f'{x:.2f}' for x in ms)})")
+                     f"(rounds {' '.join(f'{x:.2f}' for x in ms)}); CPU ms per update {total:.2f}: "
+                     + ", ".join(f"{names[t][0]} {per_thread[t]:.1f}" for t in busy))
     text = "\n".join(lines) + "\n"
     print(text)
     os.makedirs(args.out, exist_ok=True)

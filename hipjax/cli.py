@@ -259,6 +259,7 @@ def _run(args, argv, parser) -> int:
         # Before anything touches a JAX backend (a resume's checkpoint manager does).
         distributed.initialize(args.coordinator, args.num_processes, args.process_id, auto=args.distributed)
         config = _train_config(args, parser)
+        distributed.prepare_pipeline_process(config)
         if args.resume:
             from hipjax import checkpoint
 

@@ -11,6 +11,8 @@ writes its own shards.
 
 from __future__ import annotations
 
+import os
+
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding
@@ -50,6 +52,43 @@ def make_mesh(config, runs: int) -> Mesh | None:
     return Mesh(np.array(jax.devices()[:count]), (AXIS,))
 
 
+# XLA's CPU client sizes its intra-op thread pool from these, the first one set, else the cores.
+POOL_VARIABLES = ("PJRT_NPROC", "NPROC")
+FORCED_DEVICES = "--xla_force_host_platform_device_count"
+
+
+def usable_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def cpu_pool_threads() -> int:
+    """The threads of the intra-op pool XLA's CPU client makes when it starts in this process."""
+    for name in POOL_VARIABLES:
+        if os.environ.get(name, "").strip().isdigit():
+            return int(os.environ[name])
+    return usable_cores()
+
+
+def prepare_pipeline_process(config) -> None:
+    """What config.pipeline needs of a CPU process, set while JAX's backends have not started
+    (they read it when they start; values the user set are kept): two host devices, and an
+    intra-op pool of one thread more than the cores. Both devices' work runs on that one pool,
+    and the device that waits at the loop step's swap blocks a pool thread: with as many threads
+    as cores the other device's update then ran on one core (experiments/pipeline_wait_probe.py:
+    33.2 ms per update at width 1024, 17.9 alone, 16.9 with the extra thread). Once the backends
+    run nothing changes here; pipeline_mesh refuses too few devices, `schedule_warnings` warns of
+    the pool."""
+    # No public way to ask whether the backends have started.
+    from jax._src import xla_bridge
+
+    if not config.pipeline or xla_bridge.backends_are_initialized():
+        return
+    if jax.config.jax_num_cpu_devices < 0 and FORCED_DEVICES not in os.environ.get("XLA_FLAGS", ""):
+        jax.config.update("jax_num_cpu_devices", 2)
+    if not any(os.environ.get(name, "").strip() for name in POOL_VARIABLES):
+        os.environ[POOL_VARIABLES[0]] = str(usable_cores() + 1)
+
+
 def pipeline_mesh(config) -> Mesh | None:
     """config.pipeline's two devices, axis PIPE (None without it); refused, with the fix, where this
     process has fewer than two (and across hosts by `make_mesh`, which runs first)."""
@@ -58,8 +97,10 @@ def pipeline_mesh(config) -> Mesh | None:
     local = jax.local_devices()
     if len(local) < 2:
         raise ConfigError(f"config field 'pipeline': needs two devices, and this process sees {len(local)} "
-                          f"({jax.default_backend()}); on a CPU set XLA_FLAGS=--xla_force_host_platform_device_count=2 "
-                          "(two host devices sharing its cores), or drop --pipeline")
+                          f"({jax.default_backend()}), whose backend started before the run could make them; on a "
+                          f"CPU start the process with XLA_FLAGS={FORCED_DEVICES}=2 {POOL_VARIABLES[0]}="
+                          f"{usable_cores() + 1} (two host devices sharing its cores, and a thread pool of one more "
+                          "than the cores), or train before any other JAX work, or drop --pipeline")
     return Mesh(np.array(local[:2]), (PIPE,))
 
 

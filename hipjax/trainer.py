@@ -92,6 +92,13 @@ def schedule_warnings(config: Config) -> list[str]:
                        "from bf16 and its gradient products cost more, so pixel updates run slower than in f32 "
                        "(0.71-0.89x measured on an AMD EPYC with avx512_bf16); use --sac.precision f32 (README, "
                        "Precision)")
+    if config.pipeline and jax.default_backend() == "cpu" and \
+            distributed.cpu_pool_threads() <= distributed.usable_cores():
+        out.append(f"pipeline with an intra-op pool of {distributed.cpu_pool_threads()} threads on "
+                   f"{distributed.usable_cores()} cores: the device that waits at each step's swap holds a thread, so "
+                   "the other's update runs on fewer cores (measured ~1.9x slower at width 1024); start the process "
+                   f"with {distributed.POOL_VARIABLES[0]}={distributed.usable_cores() + 1}, or train before any other "
+                   "JAX work (docs/speed.md, pipeline)")
     own = {k: v for k, v in REGISTRY[config.algo].defaults.items() if config_lib.get(config, k) != v}
     if own:
         out.append(f"{config.algo} runs with " + ", ".join(f"{k}={config_lib.get(config, k)!r}" for k in own)
@@ -108,6 +115,7 @@ def default_run_dir(config: Config) -> str:
 def build(config: Config) -> Program:
     env = config.env
     # An impossible device layout is refused before the family's build (seconds of MuJoCo compiles).
+    distributed.prepare_pipeline_process(config)
     distributed.make_mesh(config, config.runs)
     distributed.pipeline_mesh(config)
     try:
@@ -250,6 +258,7 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     continues the run directory's latest checkpoint exactly (refused if it was written by a
     config that differs in more than `config.RESUMABLE_FIELDS`; `resume_config` builds one).
     Nothing is written before the program has compiled."""
+    distributed.prepare_pipeline_process(config)       # before anything starts JAX's backends
     run_dir = config.out or default_run_dir(config)
     config = dataclasses.replace(config, out=run_dir)
     check_run_dir(run_dir, resume)
@@ -273,6 +282,10 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
             program = build(config)
     runs = f"{config.seeds} seed(s)" + (f" x {config.runs // config.seeds} sweep points" if config.sweep else "")
     where = f" on {program.devices} devices" if program.devices > 1 else ""
+    if program.pipe_mesh is not None:
+        cpu = jax.default_backend() == "cpu"
+        pool = f", an intra-op pool of {distributed.cpu_pool_threads()} threads" if cpu else ""
+        where = f", pipelined on two devices{pool}"
     with _phase(log, f"initialising {runs}{where}", timings, "init_s"):
         timings.update(memory_check(program, key))
         state = program.init(key)

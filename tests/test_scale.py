@@ -209,31 +209,72 @@ def test_the_pipeline_is_refused_without_the_lag_with_runs_over_devices_and_on_o
 
     monkeypatch.setattr(trainer.envs, "make", no_family)
     assert jax.device_count() == 1
-    with pytest.raises(ConfigError, match=r"needs two devices, and this process sees 1 \(cpu\); on a CPU set "
-                                          r"XLA_FLAGS=--xla_force_host_platform_device_count=2"):
+    cores = distributed.usable_cores()
+    with pytest.raises(ConfigError, match=r"needs two devices, and this process sees 1 \(cpu\), whose backend "
+                                          r"started before the run could make them; on a CPU start the process with "
+                                          r"XLA_FLAGS=--xla_force_host_platform_device_count=2 "
+                                          rf"PJRT_NPROC={cores + 1}"):
         trainer.build(config_lib.replace(TINY, pipeline=True, policy_lag=True))
+    # Where the backend started with a pool of one thread per core, the run is told what that costs.
+    piped = config_lib.replace(TINY, pipeline=True, policy_lag=True)
+    for name in distributed.POOL_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    assert any(f"start the process with PJRT_NPROC={cores + 1}" in w for w in trainer.schedule_warnings(piped))
+    monkeypatch.setenv("NPROC", str(cores + 1))
+    assert not any("intra-op pool" in w for w in trainer.schedule_warnings(piped))
 
 
+POOL_SCRIPT = textwrap.dedent("""
+    import os, sys, jax, jax.numpy as jnp
+    sys.path.insert(0, sys.argv[1])
+    from test_scale import TINY
+    from hipjax import config as config_lib, distributed
+    distributed.prepare_pipeline_process(config_lib.replace(TINY, policy_lag=True, pipeline=True))
+    (jnp.ones((256, 256)) @ jnp.ones((256, 256))).block_until_ready()
+    # XLA's CPU client names its intra-op pool's threads so (jaxlib 0.10.2).
+    pool = [t for t in os.listdir("/proc/self/task")
+            if open(f"/proc/self/task/{t}/comm").read().strip() == "tf_XLAEigen"]
+    print(jax.device_count(), len(pool))
+""")
+
+
+def test_the_pipeline_makes_its_two_host_devices_and_a_pool_of_a_thread_more_than_the_cores_and_keeps_the_users():
+    """In a fresh process, the run's preparation before JAX's backends start: two host devices and
+    an intra-op pool of cores + 1 threads, counted among the process's threads. Values the user
+    set (XLA_FLAGS' device count, NPROC) are kept."""
+    cores = distributed.usable_cores()
+    fresh = {k: v for k, v in os.environ.items() if k not in distributed.POOL_VARIABLES}
+    for env, expected in ((fresh, f"2 {cores + 1}"),
+                          ({**_forced_host_devices(3), "NPROC": str(cores + 3)}, f"3 {cores + 3}")):
+        out = subprocess.run([sys.executable, "-c", POOL_SCRIPT, os.path.dirname(__file__)], env=env,
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-3000:]
+        assert out.stdout.split()[-2:] == expected.split()
+
+
+# The seed-vmapped program, and the one-run program (no runs axis) with the original's warm-up burst.
+PIPELINE_CASES = {"two_seeds": {}, "one_seed_burst": {"seeds": 1, "warmup_burst": True}}
 PIPELINE_SCRIPT = textwrap.dedent("""
     import os, sys, jax, numpy as np, hipjax
     from hipjax import config as config_lib
     sys.path.insert(0, sys.argv[2])
-    from test_scale import TINY
+    from test_scale import TINY, PIPELINE_CASES
     assert jax.device_count() == 2
-    lag = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1)
-    for name, cfg in (("lag", lag), ("pipeline", config_lib.replace(lag, pipeline=True))):
-        out = os.path.join(sys.argv[1], name)
-        result = hipjax.train(config_lib.replace(cfg, out=out), progress=False)
-        state = result.state
-        if name == "pipeline":
-            # Both devices end each chunk with the whole state, alike.
-            for leaf in jax.tree.leaves(state):
-                assert leaf.sharding.is_fully_replicated and len(leaf.sharding.device_set) == 2
-                first, second = (np.asarray(s.data) for s in leaf.addressable_shards)
-                assert np.array_equal(first, second, equal_nan=True)
-        else:
-            assert len(state.seeds.key.sharding.device_set) == 1
-        np.savez(os.path.join(out, "state.npz"), *jax.tree.leaves(jax.device_get(state)))
+    for case, overrides in PIPELINE_CASES.items():
+        lag = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1, **overrides)
+        for name, cfg in (("lag", lag), ("pipeline", config_lib.replace(lag, pipeline=True))):
+            out = os.path.join(sys.argv[1], case, name)
+            result = hipjax.train(config_lib.replace(cfg, out=out), progress=False)
+            state = result.state
+            if name == "pipeline":
+                # Both devices end each chunk with the whole state, alike.
+                for leaf in jax.tree.leaves(state):
+                    assert leaf.sharding.is_fully_replicated and len(leaf.sharding.device_set) == 2
+                    first, second = (np.asarray(s.data) for s in leaf.addressable_shards)
+                    assert np.array_equal(first, second, equal_nan=True)
+            else:
+                assert len(state.seeds.key.sharding.device_set) == 1
+            np.savez(os.path.join(out, "state.npz"), *jax.tree.leaves(jax.device_get(state)))
     # Every algorithm's pipelined chunk traces, with a sweep (each run's own hyper-parameters).
     from hipjax import algorithms, presets, trainer
     from hipjax.program import Program
@@ -253,7 +294,8 @@ def test_the_pipeline_computes_the_lagged_programs_run_on_two_devices_and_its_ch
     """Two chunks of `pipeline` (device 0 steps the envs while device 1 updates, swapping the
     transition and the acting weights every loop step) against policy_lag's one-device program,
     both trained by `hipjax.train` in a subprocess with two forced CPU devices: the same replay,
-    agent, env state, metrics and evaluations up to float rounding (the two are separate compiles).
+    agent, env state, metrics and evaluations up to float rounding (the two are separate compiles),
+    with seeds vmapped and, with the warm-up burst, for one run without the runs axis.
     There, every algorithm's pipelined chunk traces too, with a sweep.
     The pipelined run's checkpoint restores here, on one device, for its config without the pipeline
     (`pipeline` may change on --resume)."""
@@ -261,28 +303,33 @@ def test_the_pipeline_computes_the_lagged_programs_run_on_two_devices_and_its_ch
                          env=_forced_host_devices(2), capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     assert [line.split()[1] for line in out.stdout.splitlines() if line.startswith("traced")] == list(algorithms.ALGOS)
-    loaded = {name: np.load(tmp_path / name / "state.npz") for name in ("lag", "pipeline")}
-    lag, pipe = ([f[f"arr_{i}"] for i in range(len(f.files))] for f in loaded.values())
-    assert len(lag) == len(pipe)
-    for a, b in zip(lag, pipe):
-        if a.dtype.kind == "f":
-            np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
-        else:
-            np.testing.assert_array_equal(b, a)        # steps, keys, replay positions, members
-    records_of = {name: (runlog.read(str(tmp_path / name), "metrics"), runlog.read(str(tmp_path / name), "eval"))
-                  for name in ("lag", "pipeline")}
-    (lag_metrics, lag_evals), (pipe_metrics, pipe_evals) = records_of["lag"], records_of["pipeline"]
-    assert [m["step"] for m in pipe_metrics] == [20, 40]
-    for m_lag, m_pipe in zip(lag_metrics, pipe_metrics, strict=True):
-        for name in ("critic_loss", "actor_loss", "reward"):
-            np.testing.assert_allclose(m_pipe["per_seed"][name], m_lag["per_seed"][name], rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(pipe_evals[-1]["returns"], lag_evals[-1]["returns"], rtol=1e-4, atol=1e-3)
-    run = str(tmp_path / "pipeline")
-    config = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1, out=run)   # pipeline off
+    for case, overrides in PIPELINE_CASES.items():
+        loaded = {name: np.load(tmp_path / case / name / "state.npz") for name in ("lag", "pipeline")}
+        lag, pipe = ([f[f"arr_{i}"] for i in range(len(f.files))] for f in loaded.values())
+        assert len(lag) == len(pipe)
+        for a, b in zip(lag, pipe):
+            if a.dtype.kind == "f":
+                np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5, err_msg=case)
+            else:
+                np.testing.assert_array_equal(b, a, err_msg=case)     # steps, keys, replay positions, members
+        records_of = {name: (runlog.read(str(tmp_path / case / name), "metrics"),
+                             runlog.read(str(tmp_path / case / name), "eval")) for name in ("lag", "pipeline")}
+        (lag_metrics, lag_evals), (pipe_metrics, pipe_evals) = records_of["lag"], records_of["pipeline"]
+        assert [m["step"] for m in pipe_metrics] == [20, 40]
+        for m_lag, m_pipe in zip(lag_metrics, pipe_metrics, strict=True):
+            assert len(m_pipe["per_seed"]["critic_loss"]) == overrides.get("seeds", TINY.seeds)
+            for name in ("critic_loss", "actor_loss", "reward"):
+                np.testing.assert_allclose(m_pipe["per_seed"][name], m_lag["per_seed"][name], rtol=1e-4, atol=1e-5,
+                                           err_msg=case)
+        np.testing.assert_allclose(pipe_evals[-1]["returns"], lag_evals[-1]["returns"], rtol=1e-4, atol=1e-3,
+                                   err_msg=case)
+    run = tmp_path / "two_seeds" / "pipeline"
+    config = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1, out=str(run))   # pipeline off
     program = trainer.build(config)
-    restored = checkpoint.restore(checkpoint.manager(run), program.abstract_init(jax.random.PRNGKey(0)), config)
+    restored = checkpoint.restore(checkpoint.manager(str(run)), program.abstract_init(jax.random.PRNGKey(0)), config)
     assert len(restored.seeds.key.sharding.device_set) == 1
-    for saved, back in zip(pipe, jax.tree.leaves(restored), strict=True):
+    pipe = np.load(run / "state.npz")
+    for saved, back in zip([pipe[f"arr_{i}"] for i in range(len(pipe.files))], jax.tree.leaves(restored), strict=True):
         np.testing.assert_array_equal(np.asarray(back), saved)
 
 

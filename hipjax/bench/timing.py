@@ -37,6 +37,35 @@ def timer(fn: Callable[[Any], Any], arg: Any) -> Timer:
     return call
 
 
+def thread_cpu_seconds() -> dict[int, tuple[str, float]]:
+    """CPU seconds (user + system) each live thread of this process has used, by thread id, with
+    its name: what tells a thread that works from one that spins while it waits (Linux only;
+    empty elsewhere). The kernel counts in clock ticks, 10 ms here."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    threads: dict[int, tuple[str, float]] = {}
+    with contextlib.suppress(OSError):
+        for tid in os.listdir("/proc/self/task"):
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                with open(f"/proc/self/task/{tid}/stat") as f:
+                    stat = f.read()
+                name = stat[stat.index("(") + 1:stat.rindex(")")]
+                fields = stat[stat.rindex(")") + 2:].split()     # from field 3, the state
+                threads[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)
+    return threads
+
+
+def with_thread_cpu(call: Timer, into: list[dict[int, tuple[str, float]]]) -> Timer:
+    """`call`, appending to `into` the CPU seconds each thread used during it."""
+    def counted() -> float:
+        before = thread_cpu_seconds()
+        seconds = call()
+        after = thread_cpu_seconds()
+        into.append({t: (name, cpu - before.get(t, (name, 0.0))[1]) for t, (name, cpu) in after.items()})
+        return seconds
+
+    return counted
+
+
 def interleaved(timers: dict[str, Timer], rounds: int) -> dict[str, list[float]]:
     """Seconds of `rounds` calls of each timer, one call of each per round, so that a ratio of
     two timers can be taken within a round, under the same machine speed."""

@@ -1,0 +1,101 @@
+"""Issue 16, item 5: the pipeline's intra-op pool, one process against another.
+
+XLA's CPU client sizes its intra-op thread pool once, when the process starts (PJRT_NPROC, else
+the cores), and both of the pipeline's host devices run on it. A device waiting at the loop step's
+swap holds one of its threads (`pipeline_wait_probe.py`), so `pipeline` now starts its process with
+one thread more than the cores (`distributed.prepare_pipeline_process`). Two pool sizes cannot be
+timed in one process, so this alternates processes: A times over, `pipeline_ab.py --variants
+plain,pipeline` with PJRT_NPROC = cores, then with cores + 1, each timing the plain program and the
+pipeline in R interleaved rounds. Ratios across pools are taken between the two processes of one
+alternation, run one after the other.
+
+    python experiments/pool_ab.py [--schedule peer] [--width 256] [--precision f32] [--encoder none]
+        [--alternations 3] [--rounds 5] [--steps 200] [--out DIR]
+
+Writes DIR/pool-<schedule>-w<W>-<precision>-<encoder>.{json,md} (default DIR:
+experiments/results/bench).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+from hipjax.bench.timing import _commit, machine_info
+from hipjax.distributed import usable_cores
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--schedule", default="peer")
+    ap.add_argument("--width", type=int, default=256)
+    ap.add_argument("--precision", default="f32")
+    ap.add_argument("--encoder", default="none")
+    ap.add_argument("--alternations", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--out", default=os.path.join("experiments", "results", "bench"))
+    args = ap.parse_args()
+    cores = usable_cores()
+    pools = (cores, cores + 1)
+    config = ["--schedule", args.schedule, "--width", str(args.width), "--precision", args.precision,
+              "--encoder", args.encoder, "--rounds", str(args.rounds), "--steps", str(args.steps)]
+    stem = f"{args.schedule}-w{args.width}-{args.precision}-{args.encoder}"
+    ms = {pool: {"plain": [], "pipeline": []} for pool in pools}       # per alternation: the process's median
+    with tempfile.TemporaryDirectory(prefix="hipjax-pool-") as tmp:
+        for a in range(args.alternations):
+            for pool in pools:
+                out = os.path.join(tmp, f"{a}-{pool}")
+                subprocess.run([sys.executable, os.path.join(HERE, "pipeline_ab.py"), *config, "--variants",
+                                "plain,pipeline", "--parts", "false", "--out", out],
+                               env={**os.environ, "PJRT_NPROC": str(pool)}, check=True, capture_output=True)
+                with open(os.path.join(out, f"pipeline-{stem}.json")) as f:
+                    record = json.load(f)
+                assert record["pool_threads"] == pool
+                for name in ("plain", "pipeline"):
+                    ms[pool][name].append(statistics.median(record["ms_per_loop_step"][name]))
+                print(f"alternation {a} pool {pool}: plain {ms[pool]['plain'][-1]:.3f} ms, "
+                      f"pipeline {ms[pool]['pipeline'][-1]:.3f} ms", flush=True)
+    low, high = pools
+    ratios = {
+        f"plain, pool {low} / pipeline, pool {high} (the default run against the pipeline's)":
+            (ms[low]["plain"], ms[high]["pipeline"]),
+        f"plain, pool {low} / plain, pool {high} (the pool's effect on the plain program)":
+            (ms[low]["plain"], ms[high]["plain"]),
+        f"pipeline, pool {low} / pipeline, pool {high} (its effect on the pipeline)":
+            (ms[low]["pipeline"], ms[high]["pipeline"]),
+        f"plain / pipeline, both pool {low} (in one process)": (ms[low]["plain"], ms[low]["pipeline"]),
+        f"plain / pipeline, both pool {high} (in one process)": (ms[high]["plain"], ms[high]["pipeline"])}
+    per_alternation = {name: [x / y for x, y in zip(a, b)] for name, (a, b) in ratios.items()}
+    command = "python " + " ".join(sys.argv)
+    lines = [f"# The pipeline's intra-op pool, process against process ({stem})", "",
+             f"`{command}` at commit {_commit()}, {machine_info()['cpu']}, {cores} cores. {args.alternations} "
+             f"alternations of two processes (PJRT_NPROC = {low}, then {high}), each timing K = {args.steps} loop "
+             f"steps of the plain program and the pipeline in {args.rounds} interleaved rounds; a process's value is "
+             "its median.", "",
+             "| pool threads | plain, ms per loop step per alternation | pipeline |", "|---:|---|---|"]
+    for pool in pools:
+        lines.append(f"| {pool} | {' '.join(f'{x:.3f}' for x in ms[pool]['plain'])} | "
+                     f"{' '.join(f'{x:.3f}' for x in ms[pool]['pipeline'])} |")
+    lines += ["", "| ratio | median | per alternation |", "|---|---:|---|"]
+    for name, values in per_alternation.items():
+        lines.append(f"| {name} | **{statistics.median(values):.2f}** | {' '.join(f'{x:.2f}' for x in values)} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, f"pool-{stem}.md"), "w") as f:
+        f.write(text)
+    with open(os.path.join(args.out, f"pool-{stem}.json"), "w") as f:
+        json.dump({"command": command, "commit": _commit(), "machine": machine_info(), "pools": pools,
+                   "ms_per_loop_step": {str(p): v for p, v in ms.items()}, "ratios": per_alternation}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
