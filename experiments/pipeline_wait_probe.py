@@ -13,7 +13,8 @@ waiting device spins, and whether the update alone works on both cores.
     python experiments/pipeline_wait_probe.py [--width 1024] [--precision f32] [--updates 50] [--rounds 5]
 
 Prints ms per update (median of the rounds) and writes
-experiments/results/bench/<--out>/pipeline_wait-w<W>-<precision>.txt.
+<--out>/pipeline_wait-w<W>-<precision>-pool<N>.txt, N the intra-op pool's threads (PJRT_NPROC, else the
+cores: the process's environment sets it).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 import hipjax
-from hipjax import trainer
+from hipjax import distributed, trainer
 from hipjax.bench import measure, timing
 from hipjax.bench.precision import ORIGINAL_SCHEDULE
 
@@ -87,10 +88,12 @@ def main() -> None:
               "on device 1, device 0 waiting at a ppermute each update": on_device_1(True)}
     timers["on one device alone"] = timing.timer(lambda c: run(c, batch), (agent, key))     # donates `agent`
     cpu: dict[str, list] = {name: [] for name in timers}
+    pool = distributed.cpu_pool_threads()
     samples = timing.interleaved({name: timing.with_thread_cpu(call, cpu[name]) for name, call in timers.items()},
                                  args.rounds)
     lines = [f"# python {' '.join(sys.argv)}", f"# commit {timing._commit()}; {timing.machine_info()['cpu']}, "
-             f"{jax.device_count()} host devices, {os.cpu_count()} cores; {n} updates per call, "
+             f"{jax.device_count()} host devices, {os.cpu_count()} cores, an intra-op pool of {pool} threads; "
+             f"{n} updates per call, "
              f"{args.rounds} interleaved rounds",
              "# CPU: user + system seconds of each thread during the call (/proc/self/task), per update; the "
              "threads that used at least 1 ms per update, busiest first"]
@@ -107,7 +110,7 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     print(text)
     os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, f"pipeline_wait-w{args.width}-{args.precision}.txt"), "w") as f:
+    with open(os.path.join(args.out, f"pipeline_wait-w{args.width}-{args.precision}-pool{pool}.txt"), "w") as f:
         f.write(text)
 
 
