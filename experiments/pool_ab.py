@@ -6,8 +6,9 @@ swap holds one of its threads (`pipeline_wait_probe.py`), so `pipeline` now star
 one thread more than the cores (`distributed.prepare_pipeline_process`). Two pool sizes cannot be
 timed in one process, so this alternates processes: A times over, `pipeline_ab.py --variants
 plain,pipeline` with PJRT_NPROC = cores, then with cores + 1, each timing the plain program and the
-pipeline in R interleaved rounds. Ratios across pools are taken between the two processes of one
-alternation, run one after the other.
+pipeline in R interleaved rounds; the order of the two alternates (ABBA), as the machine's speed
+drifts. Ratios across pools are taken between the two processes of one alternation, run one after
+the other.
 
     python experiments/pool_ab.py [--schedule peer] [--width 256] [--precision f32] [--encoder none]
         [--alternations 3] [--rounds 5] [--steps 200] [--out DIR]
@@ -51,7 +52,7 @@ def main() -> None:
     ms = {pool: {"plain": [], "pipeline": []} for pool in pools}       # per alternation: the process's median
     with tempfile.TemporaryDirectory(prefix="hipjax-pool-") as tmp:
         for a in range(args.alternations):
-            for pool in pools:
+            for pool in pools if a % 2 == 0 else pools[::-1]:      # ABBA: a drift favours neither
                 out = os.path.join(tmp, f"{a}-{pool}")
                 subprocess.run([sys.executable, os.path.join(HERE, "pipeline_ab.py"), *config, "--variants",
                                 "plain,pipeline", "--parts", "false", "--out", out],
@@ -77,7 +78,8 @@ def main() -> None:
     command = "python " + " ".join(sys.argv)
     lines = [f"# The pipeline's intra-op pool, process against process ({stem})", "",
              f"`{command}` at commit {_commit()}, {machine_info()['cpu']}, {cores} cores. {args.alternations} "
-             f"alternations of two processes (PJRT_NPROC = {low}, then {high}), each timing K = {args.steps} loop "
+             f"alternations of two processes (PJRT_NPROC = {low} and {high}, in the order AB, BA, ...), each timing "
+             f"K = {args.steps} loop "
              f"steps of the plain program and the pipeline in {args.rounds} interleaved rounds; a process's value is "
              "its median.", "",
              "| pool threads | plain, ms per loop step per alternation | pipeline |", "|---:|---|---|"]

@@ -150,9 +150,10 @@ class Config:
                             "(docs/speed.md)")
     pipeline: bool = knob(False, "policy_lag's loop step on two devices at once: one acts and steps the envs while "
                           "the other updates, and they swap the transition and the acting weights each step; "
-                          "needs policy_lag and two local devices (a CPU: XLA_FLAGS=--xla_force_host_platform_"
-                          "device_count=2), and holds the train state once per device; pays where the envs and "
-                          "the update take about as long, costs where the update dominates (docs/speed.md)")
+                          "needs policy_lag and two local devices (on a CPU the run makes two host devices when it "
+                          "starts JAX), and holds the train state once per device; pays where the envs and the "
+                          "update take about as long; where the update dominates, start the process with "
+                          "PJRT_NPROC=cores+1 (docs/speed.md)")
     update: str = knob("joint", "per_task: one update per training member per loop step, on its own samples "
                                 "(Algorithm 1); joint: one update on a task-stratified batch", choices=UPDATE_SCHEDULES)
     updates_per_step: int = knob(1, "gradient updates per loop step")

@@ -70,14 +70,14 @@ def cpu_pool_threads() -> int:
 
 
 def prepare_pipeline_process(config) -> None:
-    """What config.pipeline needs of a CPU process, set while JAX's backends have not started
-    (they read it when they start; values the user set are kept): two host devices, and an
-    intra-op pool of one thread more than the cores. Both devices' work runs on that one pool,
-    and the device that waits at the loop step's swap blocks a pool thread: with as many threads
-    as cores the other device's update then ran on one core (experiments/pipeline_wait_probe.py:
-    33.2 ms per update at width 1024, 17.9 alone, 16.9 with the extra thread). Once the backends
-    run nothing changes here; pipeline_mesh refuses too few devices, `schedule_warnings` warns of
-    the pool."""
+    """What config.pipeline needs of a CPU process, set while JAX's backends have not started (they
+    read it when they start): two host devices, unless XLA_FLAGS or jax_num_cpu_devices say how
+    many. Once the backends run nothing changes here, and pipeline_mesh refuses too few devices.
+
+    The intra-op pool is left as the process has it (PJRT_NPROC, else one thread per core). Both
+    devices run on it, and the device that waits at the swap holds a thread: with one more thread
+    than the cores, the pipeline ran 1.45-1.48x faster where the update dominates, and 0.67x where
+    the simulation and the update take about as long (docs/speed.md, pipeline)."""
     # No public way to ask whether the backends have started.
     from jax._src import xla_bridge
 
@@ -85,8 +85,6 @@ def prepare_pipeline_process(config) -> None:
         return
     if jax.config.jax_num_cpu_devices < 0 and FORCED_DEVICES not in os.environ.get("XLA_FLAGS", ""):
         jax.config.update("jax_num_cpu_devices", 2)
-    if not any(os.environ.get(name, "").strip() for name in POOL_VARIABLES):
-        os.environ[POOL_VARIABLES[0]] = str(usable_cores() + 1)
 
 
 def pipeline_mesh(config) -> Mesh | None:
@@ -98,9 +96,8 @@ def pipeline_mesh(config) -> Mesh | None:
     if len(local) < 2:
         raise ConfigError(f"config field 'pipeline': needs two devices, and this process sees {len(local)} "
                           f"({jax.default_backend()}), whose backend started before the run could make them; on a "
-                          f"CPU start the process with XLA_FLAGS={FORCED_DEVICES}=2 {POOL_VARIABLES[0]}="
-                          f"{usable_cores() + 1} (two host devices sharing its cores, and a thread pool of one more "
-                          "than the cores), or train before any other JAX work, or drop --pipeline")
+                          f"CPU start the process with XLA_FLAGS={FORCED_DEVICES}=2 (two host devices sharing its "
+                          "cores), or train before any other JAX work, or drop --pipeline")
     return Mesh(np.array(local[:2]), (PIPE,))
 
 

@@ -92,13 +92,6 @@ def schedule_warnings(config: Config) -> list[str]:
                        "from bf16 and its gradient products cost more, so pixel updates run slower than in f32 "
                        "(0.71-0.89x measured on an AMD EPYC with avx512_bf16); use --sac.precision f32 (README, "
                        "Precision)")
-    if config.pipeline and jax.default_backend() == "cpu" and \
-            distributed.cpu_pool_threads() <= distributed.usable_cores():
-        out.append(f"pipeline with an intra-op pool of {distributed.cpu_pool_threads()} threads on "
-                   f"{distributed.usable_cores()} cores: the device that waits at each step's swap holds a thread, so "
-                   "the other's update runs on fewer cores (measured ~1.9x slower at width 1024); start the process "
-                   f"with {distributed.POOL_VARIABLES[0]}={distributed.usable_cores() + 1}, or train before any other "
-                   "JAX work (docs/speed.md, pipeline)")
     own = {k: v for k, v in REGISTRY[config.algo].defaults.items() if config_lib.get(config, k) != v}
     if own:
         out.append(f"{config.algo} runs with " + ", ".join(f"{k}={config_lib.get(config, k)!r}" for k in own)

@@ -209,19 +209,10 @@ def test_the_pipeline_is_refused_without_the_lag_with_runs_over_devices_and_on_o
 
     monkeypatch.setattr(trainer.envs, "make", no_family)
     assert jax.device_count() == 1
-    cores = distributed.usable_cores()
     with pytest.raises(ConfigError, match=r"needs two devices, and this process sees 1 \(cpu\), whose backend "
                                           r"started before the run could make them; on a CPU start the process with "
-                                          r"XLA_FLAGS=--xla_force_host_platform_device_count=2 "
-                                          rf"PJRT_NPROC={cores + 1}"):
+                                          r"XLA_FLAGS=--xla_force_host_platform_device_count=2 "):
         trainer.build(config_lib.replace(TINY, pipeline=True, policy_lag=True))
-    # Where the backend started with a pool of one thread per core, the run is told what that costs.
-    piped = config_lib.replace(TINY, pipeline=True, policy_lag=True)
-    for name in distributed.POOL_VARIABLES:
-        monkeypatch.delenv(name, raising=False)
-    assert any(f"start the process with PJRT_NPROC={cores + 1}" in w for w in trainer.schedule_warnings(piped))
-    monkeypatch.setenv("NPROC", str(cores + 1))
-    assert not any("intra-op pool" in w for w in trainer.schedule_warnings(piped))
 
 
 POOL_SCRIPT = textwrap.dedent("""
@@ -238,14 +229,14 @@ POOL_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_the_pipeline_makes_its_two_host_devices_and_a_pool_of_a_thread_more_than_the_cores_and_keeps_the_users():
-    """In a fresh process, the run's preparation before JAX's backends start: two host devices and
-    an intra-op pool of cores + 1 threads, counted among the process's threads. Values the user
-    set (XLA_FLAGS' device count, NPROC) are kept."""
+def test_the_pipeline_makes_its_two_host_devices_and_keeps_the_users_device_count_and_pool():
+    """In a fresh process, the run's preparation before JAX's backends start makes two host
+    devices; a device count the user set (XLA_FLAGS) is kept, and so is the intra-op pool
+    (PJRT_NPROC or NPROC, else one thread per core), its threads counted among the process's."""
     cores = distributed.usable_cores()
     fresh = {k: v for k, v in os.environ.items() if k not in distributed.POOL_VARIABLES}
-    for env, expected in ((fresh, f"2 {cores + 1}"),
-                          ({**_forced_host_devices(3), "NPROC": str(cores + 3)}, f"3 {cores + 3}")):
+    for env, expected in ((fresh, f"2 {cores}"), ({**_forced_host_devices(3), "NPROC": str(cores + 1)},
+                                                  f"3 {cores + 1}")):
         out = subprocess.run([sys.executable, "-c", POOL_SCRIPT, os.path.dirname(__file__)], env=env,
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr[-3000:]
