@@ -59,6 +59,8 @@ def main() -> None:
     ap.add_argument("--out", default=os.path.join("experiments", "results", "bench"))
     args = ap.parse_args()
     variants = {name: VARIANTS[name] for name in args.variants.split(",")}
+    if args.parts == "true" and "plain" not in variants:
+        ap.error("--parts true times the plain program's parts: add plain to --variants")
     base = hipjax.replace(hipjax.Config(), **{**SCHEDULES[args.schedule], "sac.hidden": (args.width,) * 2,
                                               "sac.precision": args.precision, "sac.encoder": args.encoder,
                                               "devices": 1})
@@ -70,8 +72,8 @@ def main() -> None:
         print(f"{name:<10} chunk compile {compiles[name]['compile_chunk_s']:.1f} s", flush=True)
     first = next(iter(programs.values()))
     if args.parts == "true":
-        timers["simulation alone"] = measure.simulation_timer(first, args.steps, key)
-        timers["update alone"] = measure.update_timer(first, args.steps, key)[0]
+        timers["simulation alone"] = measure.simulation_timer(programs["plain"], args.steps, key)
+        timers["update alone"] = measure.update_timer(programs["plain"], args.steps, key)[0]
     samples = timing.interleaved(timers, args.rounds)
     ms = {n: [1e3 * s / args.steps for s in v] for n, v in samples.items()}
     ratio = lambda a, b: [x / y for x, y in zip(a, b)]
@@ -104,7 +106,8 @@ def main() -> None:
     print(text)
     record = {"command": command, "commit": timing._commit(), "machine": timing.machine_info(),
               "schedule": args.schedule, "width": args.width, "precision": args.precision, "encoder": args.encoder,
-              "K": args.steps, "rounds": args.rounds, "members": members, "pool_threads": pool, "compile_s": compiles,
+              "K": args.steps, "rounds": args.rounds, "members": members, "pool_threads": pool,
+              "pool_threads_counted": timing.pool_threads_counted(), "compile_s": compiles,
               "ms_per_loop_step": ms, "ratios_per_round": per_round}
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"pipeline-{args.schedule}-w{args.width}-{args.precision}-{args.encoder}")

@@ -92,21 +92,21 @@ def main() -> None:
     samples = timing.interleaved({name: timing.with_thread_cpu(call, cpu[name]) for name, call in timers.items()},
                                  args.rounds)
     lines = [f"# python {' '.join(sys.argv)}", f"# commit {timing._commit()}; {timing.machine_info()['cpu']}, "
-             f"{jax.device_count()} host devices, {os.cpu_count()} cores, an intra-op pool of {pool} threads; "
+             f"{jax.device_count()} host devices, {distributed.usable_cores()} cores, an intra-op pool of {pool} "
+             "threads; "
              f"{n} updates per call, "
              f"{args.rounds} interleaved rounds",
              "# CPU: user + system seconds of each thread during the call (/proc/self/task), per update; the "
              "threads that used at least 1 ms per update, busiest first"]
     for name, seconds in samples.items():
         ms = [1e3 * s / n for s in seconds]
-        per_thread = {t: statistics.median(1e3 * r.get(t, ("", 0.0))[1] / n for r in cpu[name])
-                      for t in cpu[name][-1]}
-        names = cpu[name][-1]
+        last = cpu[name][-1]
+        per_thread = {t: statistics.median(1e3 * r.get(t, ("", 0.0))[1] / n for r in cpu[name]) for t in last}
         total = statistics.median(1e3 * sum(c for _, c in r.values()) / n for r in cpu[name])
         busy = sorted((t for t in per_thread if per_thread[t] >= 1.0), key=lambda t: -per_thread[t])
         lines.append(f"{name:<56} ms per update: median {statistics.median(ms):.2f} "
                      f"(rounds {' '.join(f'{x:.2f}' for x in ms)}); CPU ms per update {total:.2f}: "
-                     + ", ".join(f"{names[t][0]} {per_thread[t]:.1f}" for t in busy))
+                     + ", ".join(f"{last[t][0]} {per_thread[t]:.1f}" for t in busy))
     text = "\n".join(lines) + "\n"
     print(text)
     os.makedirs(args.out, exist_ok=True)

@@ -2,13 +2,13 @@
 
 XLA's CPU client sizes its intra-op thread pool once, when the process starts (PJRT_NPROC, else
 the cores), and both of the pipeline's host devices run on it. A device waiting at the loop step's
-swap holds one of its threads (`pipeline_wait_probe.py`), so `pipeline` now starts its process with
-one thread more than the cores (`distributed.prepare_pipeline_process`). Two pool sizes cannot be
-timed in one process, so this alternates processes: A times over, `pipeline_ab.py --variants
-plain,pipeline` with PJRT_NPROC = cores, then with cores + 1, each timing the plain program and the
-pipeline in R interleaved rounds; the order of the two alternates (ABBA), as the machine's speed
-drifts. Ratios across pools are taken between the two processes of one alternation, run one after
-the other.
+swap holds one of its threads (`pipeline_wait_probe.py`), so one thread more than the cores may
+help. Two pool sizes cannot be timed in one process, so this alternates processes: --alternations
+times over, `pipeline_ab.py --variants plain,pipeline` with PJRT_NPROC = cores and with cores + 1,
+each timing the plain program and the pipeline in R interleaved rounds; the order of the two
+alternates (ABBA), as the machine's speed drifts. Ratios across pools are taken between the two
+processes of one alternation, run one after the other. Each process's pool is counted among its
+threads (XLA names them tf_XLAEigen).
 
     python experiments/pool_ab.py [--schedule peer] [--width 256] [--precision f32] [--encoder none]
         [--alternations 3] [--rounds 5] [--steps 200] [--out DIR]
@@ -39,7 +39,7 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--precision", default="f32")
     ap.add_argument("--encoder", default="none")
-    ap.add_argument("--alternations", type=int, default=3)
+    ap.add_argument("--alternations", type=int, default=4, help="even, so that each order runs as often")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--out", default=os.path.join("experiments", "results", "bench"))
@@ -54,12 +54,15 @@ def main() -> None:
         for a in range(args.alternations):
             for pool in pools if a % 2 == 0 else pools[::-1]:      # ABBA: a drift favours neither
                 out = os.path.join(tmp, f"{a}-{pool}")
-                subprocess.run([sys.executable, os.path.join(HERE, "pipeline_ab.py"), *config, "--variants",
-                                "plain,pipeline", "--parts", "false", "--out", out],
-                               env={**os.environ, "PJRT_NPROC": str(pool)}, check=True, capture_output=True)
+                env = {k: v for k, v in os.environ.items() if k != "NPROC"}
+                done = subprocess.run([sys.executable, os.path.join(HERE, "pipeline_ab.py"), *config, "--variants",
+                                       "plain,pipeline", "--parts", "false", "--out", out],
+                                      env={**env, "PJRT_NPROC": str(pool)}, capture_output=True, text=True)
+                if done.returncode != 0:
+                    sys.exit(f"pipeline_ab.py failed:\n{done.stderr[-3000:]}")
                 with open(os.path.join(out, f"pipeline-{stem}.json")) as f:
                     record = json.load(f)
-                assert record["pool_threads"] == pool
+                assert record["pool_threads_counted"] == pool, record["pool_threads_counted"]
                 for name in ("plain", "pipeline"):
                     ms[pool][name].append(statistics.median(record["ms_per_loop_step"][name]))
                 print(f"alternation {a} pool {pool}: plain {ms[pool]['plain'][-1]:.3f} ms, "

@@ -258,8 +258,12 @@ def _run(args, argv, parser) -> int:
 
         # Before anything touches a JAX backend (a resume's checkpoint manager does).
         distributed.initialize(args.coordinator, args.num_processes, args.process_id, auto=args.distributed)
+        given = _overrides(args)
+        pipeline = given.get("pipeline")
+        if pipeline is None and args.resume and given.get("out"):
+            pipeline = train_lib.recorded_value(given["out"], "pipeline")
+        distributed.prepare_pipeline_process(bool(pipeline))
         config = _train_config(args, parser)
-        distributed.prepare_pipeline_process(config)
         if args.resume:
             from hipjax import checkpoint
 

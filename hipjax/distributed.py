@@ -69,19 +69,21 @@ def cpu_pool_threads() -> int:
     return usable_cores()
 
 
-def prepare_pipeline_process(config) -> None:
-    """What config.pipeline needs of a CPU process, set while JAX's backends have not started (they
-    read it when they start): two host devices, unless XLA_FLAGS or jax_num_cpu_devices say how
-    many. Once the backends run nothing changes here, and pipeline_mesh refuses too few devices.
+def prepare_pipeline_process(pipeline: bool) -> None:
+    """What a pipelined run (config.pipeline) needs of a CPU process, set while JAX's backends
+    have not started (they read it when they start): two host devices, unless XLA_FLAGS or
+    jax_num_cpu_devices say how many. They stay for the rest of the process: a later run there with
+    `devices` unset shards its runs over both. Once the backends run nothing changes here, and
+    pipeline_mesh refuses too few devices.
 
     The intra-op pool is left as the process has it (PJRT_NPROC, else one thread per core). Both
-    devices run on it, and the device that waits at the swap holds a thread: with one more thread
-    than the cores, the pipeline ran 1.45-1.48x faster where the update dominates, and 0.67x where
-    the simulation and the update take about as long (docs/speed.md, pipeline)."""
+    devices run on it, and the device that waits at the swap holds a thread: on 2 cores, one thread
+    more made the pipeline 1.45-1.48x faster where the update dominates, and 0.67x where the
+    simulation and the update take about as long (docs/speed.md, pipeline)."""
     # No public way to ask whether the backends have started.
     from jax._src import xla_bridge
 
-    if not config.pipeline or xla_bridge.backends_are_initialized():
+    if not pipeline or xla_bridge.backends_are_initialized():
         return
     if jax.config.jax_num_cpu_devices < 0 and FORCED_DEVICES not in os.environ.get("XLA_FLAGS", ""):
         jax.config.update("jax_num_cpu_devices", 2)
@@ -95,9 +97,10 @@ def pipeline_mesh(config) -> Mesh | None:
     local = jax.local_devices()
     if len(local) < 2:
         raise ConfigError(f"config field 'pipeline': needs two devices, and this process sees {len(local)} "
-                          f"({jax.default_backend()}), whose backend started before the run could make them; on a "
-                          f"CPU start the process with XLA_FLAGS={FORCED_DEVICES}=2 (two host devices sharing its "
-                          "cores), or train before any other JAX work, or drop --pipeline")
+                          f"({jax.default_backend()}). On a CPU the run makes two host devices only when it is the "
+                          "first to start JAX in the process (a resume from Python reads its checkpoint first); "
+                          f"otherwise start the process with XLA_FLAGS={FORCED_DEVICES}=2 (two host devices sharing "
+                          "its cores), or drop --pipeline")
     return Mesh(np.array(local[:2]), (PIPE,))
 
 

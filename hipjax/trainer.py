@@ -108,7 +108,7 @@ def default_run_dir(config: Config) -> str:
 def build(config: Config) -> Program:
     env = config.env
     # An impossible device layout is refused before the family's build (seconds of MuJoCo compiles).
-    distributed.prepare_pipeline_process(config)
+    distributed.prepare_pipeline_process(config.pipeline)
     distributed.make_mesh(config, config.runs)
     distributed.pipeline_mesh(config)
     try:
@@ -141,6 +141,21 @@ def resume_config(run_dir: str, overrides: dict | None = None) -> tuple[Config, 
             + f". A resume may change only {', '.join(config_lib.RESUMABLE_FIELDS)}; for another "
               "experiment start a new run with another --out.")
     return config, {k: v for k, v in changes.items() if k != "out"}
+
+
+def recorded_value(run_dir: str, name: str):
+    """A resumable field's value in the run's latest config, read from its records (config.json,
+    then the changes of resumes.jsonl) without starting JAX, as the checkpoint's reader would; None
+    where the run has no config.json."""
+    try:
+        with open(os.path.join(run_dir, "config.json")) as f:
+            value = config_lib.get(Config.from_dict(json.load(f)), name)
+    except (OSError, ValueError):
+        return None
+    for resume in runlog.read(run_dir, "resumes"):
+        if name in resume.get("changes", {}):
+            value = resume["changes"][name][1]
+    return value
 
 
 def check_run_dir(run_dir: str, resume: bool) -> None:
@@ -251,7 +266,7 @@ def train(config: Config, *, resume: bool = False, progress: bool = True, progra
     continues the run directory's latest checkpoint exactly (refused if it was written by a
     config that differs in more than `config.RESUMABLE_FIELDS`; `resume_config` builds one).
     Nothing is written before the program has compiled."""
-    distributed.prepare_pipeline_process(config)       # before anything starts JAX's backends
+    distributed.prepare_pipeline_process(config.pipeline)     # before anything starts JAX's backends
     run_dir = config.out or default_run_dir(config)
     config = dataclasses.replace(config, out=run_dir)
     check_run_dir(run_dir, resume)

@@ -209,38 +209,51 @@ def test_the_pipeline_is_refused_without_the_lag_with_runs_over_devices_and_on_o
 
     monkeypatch.setattr(trainer.envs, "make", no_family)
     assert jax.device_count() == 1
-    with pytest.raises(ConfigError, match=r"needs two devices, and this process sees 1 \(cpu\), whose backend "
-                                          r"started before the run could make them; on a CPU start the process with "
+    with pytest.raises(ConfigError, match=r"needs two devices, and this process sees 1 \(cpu\)\. On a CPU the run "
+                                          r"makes two host devices only when it is the first to start JAX in the "
+                                          r"process .*; otherwise start the process with "
                                           r"XLA_FLAGS=--xla_force_host_platform_device_count=2 "):
         trainer.build(config_lib.replace(TINY, pipeline=True, policy_lag=True))
 
 
 POOL_SCRIPT = textwrap.dedent("""
-    import os, sys, jax, jax.numpy as jnp
+    import sys, jax, jax.numpy as jnp
     sys.path.insert(0, sys.argv[1])
     from test_scale import TINY
     from hipjax import config as config_lib, distributed
-    distributed.prepare_pipeline_process(config_lib.replace(TINY, policy_lag=True, pipeline=True))
+    from hipjax.bench import timing
+    distributed.prepare_pipeline_process(config_lib.replace(TINY, policy_lag=True, pipeline=True).pipeline)
     (jnp.ones((256, 256)) @ jnp.ones((256, 256))).block_until_ready()
-    # XLA's CPU client names its intra-op pool's threads so (jaxlib 0.10.2).
-    pool = [t for t in os.listdir("/proc/self/task")
-            if open(f"/proc/self/task/{t}/comm").read().strip() == "tf_XLAEigen"]
-    print(jax.device_count(), len(pool))
+    print(jax.device_count(), timing.pool_threads_counted(), distributed.cpu_pool_threads())
 """)
 
 
 def test_the_pipeline_makes_its_two_host_devices_and_keeps_the_users_device_count_and_pool():
     """In a fresh process, the run's preparation before JAX's backends start makes two host
     devices; a device count the user set (XLA_FLAGS) is kept, and so is the intra-op pool
-    (PJRT_NPROC or NPROC, else one thread per core), its threads counted among the process's."""
+    (PJRT_NPROC, else NPROC, else one thread per core): its threads, counted among the process's,
+    are what `cpu_pool_threads` says."""
     cores = distributed.usable_cores()
-    fresh = {k: v for k, v in os.environ.items() if k not in distributed.POOL_VARIABLES}
-    for env, expected in ((fresh, f"2 {cores}"), ({**_forced_host_devices(3), "NPROC": str(cores + 1)},
-                                                  f"3 {cores + 1}")):
+    fresh = {**{k: v for k, v in os.environ.items() if k not in distributed.POOL_VARIABLES}, "JAX_PLATFORMS": "cpu"}
+    cases = [(fresh, (2, cores)), ({**fresh, **_forced_host_devices(3), "NPROC": str(cores + 1)}, (3, cores + 1)),
+             ({**fresh, "NPROC": str(cores + 1), "PJRT_NPROC": str(cores + 2)}, (2, cores + 2))]
+    for env, (devices, pool) in cases:
         out = subprocess.run([sys.executable, "-c", POOL_SCRIPT, os.path.dirname(__file__)], env=env,
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr[-3000:]
-        assert out.stdout.split()[-2:] == expected.split()
+        assert [int(x) for x in out.stdout.split()[-3:]] == [devices, pool, pool], env.get("XLA_FLAGS")
+
+
+def test_a_resume_reads_the_runs_pipeline_from_its_records_without_jax(tmp_path):
+    """What the CLI's --resume reads before the checkpoint's reader starts JAX: config.json's value,
+    then the last change in resumes.jsonl; None for a directory without a run."""
+    assert trainer.recorded_value(str(tmp_path), "pipeline") is None
+    (tmp_path / "config.json").write_text(config_lib.replace(TINY, policy_lag=True, pipeline=True).to_json())
+    assert trainer.recorded_value(str(tmp_path), "pipeline") is True
+    log = runlog.RunLog(str(tmp_path))
+    log.write("resumes", {"step": 20, "changes": {"pipeline": [True, False]}})
+    log.write("resumes", {"step": 40, "changes": {"steps": [40, 60]}})
+    assert trainer.recorded_value(str(tmp_path), "pipeline") is False
 
 
 # The seed-vmapped program, and the one-run program (no runs axis) with the original's warm-up burst.
@@ -315,13 +328,22 @@ def test_the_pipeline_computes_the_lagged_programs_run_on_two_devices_and_its_ch
         np.testing.assert_allclose(pipe_evals[-1]["returns"], lag_evals[-1]["returns"], rtol=1e-4, atol=1e-3,
                                    err_msg=case)
     run = tmp_path / "two_seeds" / "pipeline"
-    config = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1, out=str(run))   # pipeline off
+    config = config_lib.replace(TINY, steps=40, policy_lag=True, devices=1, out=str(run),      # pipeline off
+                                **PIPELINE_CASES["two_seeds"])
     program = trainer.build(config)
     restored = checkpoint.restore(checkpoint.manager(str(run)), program.abstract_init(jax.random.PRNGKey(0)), config)
     assert len(restored.seeds.key.sharding.device_set) == 1
     pipe = np.load(run / "state.npz")
     for saved, back in zip([pipe[f"arr_{i}"] for i in range(len(pipe.files))], jax.tree.leaves(restored), strict=True):
         np.testing.assert_array_equal(np.asarray(back), saved)
+    # The CLI resumes the pipelined run in a fresh process with no device count set: it reads the
+    # run's `pipeline` from its records and makes the two host devices before the checkpoint's
+    # reader starts JAX.
+    fresh = {**{k: v for k, v in os.environ.items() if k not in distributed.POOL_VARIABLES}, "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, "-m", "hipjax", "train", "--resume", "--out", str(run), "--steps", "60",
+                          "--quiet"], env=fresh, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert [m["step"] for m in runlog.read(str(run), "metrics")] == [20, 40, 60]
 
 
 TINY_FLAGS = ["--env", "cartpole_swingup_v0", "--env.episode_length", "25", "--env.train_members", "0,2,3",

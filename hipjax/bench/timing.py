@@ -40,7 +40,7 @@ def timer(fn: Callable[[Any], Any], arg: Any) -> Timer:
 def thread_cpu_seconds() -> dict[int, tuple[str, float]]:
     """CPU seconds (user + system) each live thread of this process has used, by thread id, with
     its name: what tells a thread that works from one that spins while it waits (Linux only;
-    empty elsewhere). The kernel counts in clock ticks, 10 ms here."""
+    empty elsewhere). The kernel counts in clock ticks (SC_CLK_TCK, usually 100 a second)."""
     tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     threads: dict[int, tuple[str, float]] = {}
     with contextlib.suppress(OSError):
@@ -52,6 +52,12 @@ def thread_cpu_seconds() -> dict[int, tuple[str, float]]:
                 fields = stat[stat.rindex(")") + 2:].split()     # from field 3, the state
                 threads[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)
     return threads
+
+
+def pool_threads_counted() -> int:
+    """The threads of XLA's CPU intra-op pool that this process runs (jaxlib names them
+    tf_XLAEigen; 0 before the CPU backend starts, or off Linux)."""
+    return sum(name == "tf_XLAEigen" for name, _ in thread_cpu_seconds().values())
 
 
 def with_thread_cpu(call: Timer, into: list[dict[int, tuple[str, float]]]) -> Timer:
