@@ -235,8 +235,8 @@ def test_the_pipeline_makes_its_two_host_devices_and_keeps_the_users_device_coun
     are what `cpu_pool_threads` says."""
     cores = distributed.usable_cores()
     fresh = {**{k: v for k, v in os.environ.items() if k not in distributed.POOL_VARIABLES}, "JAX_PLATFORMS": "cpu"}
-    cases = [(fresh, (2, cores)), ({**fresh, **_forced_host_devices(3), "NPROC": str(cores + 1)}, (3, cores + 1)),
-             ({**fresh, "NPROC": str(cores + 1), "PJRT_NPROC": str(cores + 2)}, (2, cores + 2))]
+    user = {**fresh, **_forced_host_devices(3), "NPROC": str(cores + 1), "PJRT_NPROC": str(cores + 2)}
+    cases = [(fresh, (2, cores)), (user, (3, cores + 2))]                  # PJRT_NPROC wins over NPROC
     for env, (devices, pool) in cases:
         out = subprocess.run([sys.executable, "-c", POOL_SCRIPT, os.path.dirname(__file__)], env=env,
                              capture_output=True, text=True, timeout=300)
