@@ -152,8 +152,7 @@ class Config:
                           "the other updates, and they swap the transition and the acting weights each step; "
                           "needs policy_lag and two local devices (on a CPU the run makes two host devices when it "
                           "starts JAX), and holds the train state once per device; pays where the envs and the "
-                          "update take about as long; where the update dominates, start the process with one "
-                          "thread above the cores, PJRT_NPROC=3 on 2 cores (docs/speed.md)")
+                          "update take about as long, costs where the update dominates (docs/speed.md)")
     update: str = knob("joint", "per_task: one update per training member per loop step, on its own samples "
                                 "(Algorithm 1); joint: one update on a task-stratified batch", choices=UPDATE_SCHEDULES)
     updates_per_step: int = knob(1, "gradient updates per loop step")
