@@ -99,9 +99,7 @@ def main() -> None:
     for n, v in ms.items():
         lines.append(f"| {n} | {statistics.median(v):.3f} ({min(v):.3f}-{max(v):.3f}) | "
                      f"{1e3 * members / statistics.median(v):.0f} |")
-    lines += ["", "| ratio, per round | median | rounds |", "|---|---:|---|"]
-    for n, v in per_round.items():
-        lines.append(f"| {n} | **{statistics.median(v):.2f}** | {' '.join(f'{x:.2f}' for x in v)} |")
+    lines += [""] + timing.ratio_table(per_round, "rounds")
     text = "\n".join(lines) + "\n"
     print(text)
     record = {"command": command, "commit": timing._commit(), "machine": timing.machine_info(),

@@ -27,7 +27,7 @@ import subprocess
 import sys
 import tempfile
 
-from hipjax.bench.timing import _commit, machine_info
+from hipjax.bench.timing import _commit, machine_info, ratio_table
 from hipjax.distributed import usable_cores
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -89,9 +89,7 @@ def main() -> None:
     for pool in pools:
         lines.append(f"| {pool} | {' '.join(f'{x:.3f}' for x in ms[pool]['plain'])} | "
                      f"{' '.join(f'{x:.3f}' for x in ms[pool]['pipeline'])} |")
-    lines += ["", "| ratio | median | per alternation |", "|---|---:|---|"]
-    for name, values in per_alternation.items():
-        lines.append(f"| {name} | **{statistics.median(values):.2f}** | {' '.join(f'{x:.2f}' for x in values)} |")
+    lines += [""] + ratio_table(per_alternation, "per alternation")
     text = "\n".join(lines) + "\n"
     print(text)
     os.makedirs(args.out, exist_ok=True)

@@ -99,6 +99,14 @@ def timed(samples: list[float | None]) -> list[float]:
     return [s for s in samples if s is not None]
 
 
+def ratio_table(ratios: dict[str, list[float]], per: str) -> list[str]:
+    """Markdown rows of ratios taken per round (or per alternation, `per`): the median in bold,
+    then every value, so that a reader sees how many rounds the median rests on."""
+    return [f"| ratio | median | {per} |", "|---|---:|---|"] + [
+        f"| {name} | **{median(values):.2f}** | {' '.join(f'{x:.2f}' for x in values)} |"
+        for name, values in ratios.items()]
+
+
 def median(values) -> float:
     return float(np.median(np.asarray(values, dtype=float))) if len(values) else float("nan")
 
