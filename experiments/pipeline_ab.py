@@ -28,7 +28,6 @@ import os
 os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
 
 import argparse
-import json
 import statistics
 import sys
 
@@ -37,12 +36,8 @@ import jax
 import hipjax
 from hipjax import distributed, trainer
 from hipjax.bench import measure, timing
-from hipjax.bench.precision import ORIGINAL_SCHEDULE
-from hipjax.bench.suite import PEER_SCHEDULE
+from hipjax.bench.suite import EXPERIMENT_SCHEDULES as SCHEDULES
 
-SCHEDULES = {"original": {"env.name": "walker_walk_v0", **ORIGINAL_SCHEDULE},
-             "peer": {"env.name": "walker_run_v1", "algo": "sac", **PEER_SCHEDULE},
-             "paper": {"env.name": "walker_run_v1", "algo": "sac"}}
 VARIANTS = {"plain": {}, "lag": {"policy_lag": True}, "pipeline": {"policy_lag": True, "pipeline": True}}
 
 
@@ -107,12 +102,8 @@ def main() -> None:
               "K": args.steps, "rounds": args.rounds, "members": members, "pool_threads": pool,
               "pool_threads_counted": timing.pool_threads_counted(), "compile_s": compiles,
               "ms_per_loop_step": ms, "ratios_per_round": per_round}
-    os.makedirs(args.out, exist_ok=True)
-    stem = os.path.join(args.out, f"pipeline-{args.schedule}-w{args.width}-{args.precision}-{args.encoder}")
-    with open(stem + ".json", "w") as f:
-        json.dump(record, f, indent=1)
-    with open(stem + ".md", "w") as f:
-        f.write(text)
+    timing.write_record(os.path.join(args.out, f"pipeline-{args.schedule}-w{args.width}-{args.precision}-"
+                                                f"{args.encoder}"), text, record)
 
 
 if __name__ == "__main__":

@@ -25,11 +25,16 @@ that fits this core's L2 (2 MiB here) leaves the simulation's code and data in i
 evicts them on every loop step. `--widths W,...` puts that to the update itself: the program-order
 body at each network width, beside the bytes its update holds (`compiled.memory_analysis()`).
 `--sizes` writes what the two compiled pieces hold, the family step's executable included.
+`--blocks N,N,...` asks whether running each part several loop steps in a row amortises the
+surcharge: the body is N env steps, then N updates whose batch is read after the last of them,
+and each N's surcharge is taken per loop step against the two parts alone (N = 1 is the program's
+order); each N's speed-up is taken against the first N given.
 
     python experiments/scan_body_surcharge.py [--processes 2] [--rounds 3] [--steps 200] [--out FILE]
     python experiments/scan_body_surcharge.py --cache 0.25,1,4,16 [--rounds 4] [--out FILE]
     python experiments/scan_body_surcharge.py --widths 64,256,1024 [--rounds 4] [--out FILE]
     python experiments/scan_body_surcharge.py --sizes [--out FILE]
+    python experiments/scan_body_surcharge.py --blocks 1,2,4,8,16 [--peer] [--rounds 4] [--out FILE]
 """
 
 from __future__ import annotations
@@ -47,11 +52,13 @@ SETTINGS = {"default": ({}, []), "eigen_off": ({"XLA_FLAGS": "--xla_cpu_multi_th
             "one_core": ({}, ["taskset", "-c", "0"])}
 
 
-def _program(steps: int, width: int = 256):
+def _program(steps: int, width: int = 256, peer: bool = False):
     import hipjax
     from hipjax import bench, trainer
+    from hipjax.bench.suite import PEER_SCHEDULE
 
-    cfg = hipjax.replace(hipjax.Config(), **{"sac.encoder": "none", "sac.hidden": (width, width)})
+    cfg = hipjax.replace(hipjax.Config(), **{"sac.encoder": "none", "sac.hidden": (width, width),
+                                             **(PEER_SCHEDULE if peer else {})})
     return trainer.build(bench.bench_config(cfg, steps))
 
 
@@ -114,6 +121,61 @@ def _body_timer(program, simulate: bool, update: bool = False, dependent: bool =
         (env, agent, x, step), _ = jax.lax.scan(body, (env, agent, x, step), jax.random.split(sub, cfg.chunk_steps))
         return env, agent, x, key, step
     return bench.timer(run, (env, agent, x, jax.random.PRNGKey(2), jnp.int32(0)))
+
+
+def _block_timer(program, n: int):
+    """A timed scan of K / n blocks, each n family steps and then n updates on the fixed batch,
+    read after the block's last env step."""
+    import jax
+    import jax.numpy as jnp
+
+    from hipjax import bench
+
+    cfg, fam, members, algo = program.config, program.family, program.train_members, program.algo
+    if cfg.chunk_steps % n:
+        raise SystemExit(f"--blocks: {n} does not divide --steps {cfg.chunk_steps}")
+    batch = _fixed_batch(program)
+    agent = jax.jit(algo.init)(jax.random.PRNGKey(0))
+
+    @jax.jit
+    def run(carry):
+        env, agent, key, step = carry
+        key, sub = jax.random.split(key)
+
+        def block(c, k):
+            env, agent, step = c
+            k_act, k_update = jax.random.split(k)
+
+            def env_step(e, ka):
+                action = jax.random.uniform(ka, (len(members), fam.action_size), minval=-1, maxval=1)
+                return fam.step_members(program.train_model, e, action, auto_reset=False), None
+            env, _ = jax.lax.scan(env_step, env, jax.random.split(k_act, n))
+            b = batch.replace(obs=batch.obs + jnp.where(jnp.isnan(env.obs.sum()), 1.0, 0.0))
+
+            def update(a_s, ku):
+                a, s = a_s
+                return (algo.update(a, b, ku, s)[0], s + 1), None
+            (agent, step), _ = jax.lax.scan(update, (agent, step), jax.random.split(k_update, n))
+            return (env, agent, step), None
+        (env, agent, step), _ = jax.lax.scan(block, (env, agent, step), jax.random.split(sub, cfg.chunk_steps // n))
+        return env, agent, key, step
+    return bench.timer(run, (_first_env(program), agent, jax.random.PRNGKey(2), jnp.int32(0)))
+
+
+def block_child(steps: int, rounds: int, blocks: list[int], peer: bool = False) -> dict:
+    """The program-order body in blocks of N loop steps of each part, per N."""
+    from hipjax import bench
+
+    program = _program(steps, peer=peer)
+    timers = {"simulation": _body_timer(program, True), "update": _body_timer(program, False, True)}
+    timers.update({f"blocks of {n}": _block_timer(program, n) for n in blocks})
+    samples = bench.interleaved(timers, rounds)
+    first = f"blocks of {blocks[0]}"
+    return {"seconds": samples, "surcharge_ms_per_step": {
+        f"blocks of {n}": _surcharge(samples, steps, "simulation", "update", f"blocks of {n}") for n in blocks},
+        "speedup_per_round": {f"{first} / blocks of {n}": [a / b for a, b in zip(samples[first],
+                                                                                  samples[f"blocks of {n}"])]
+                              for n in blocks[1:]}}
 
 
 def _surcharge(samples: dict, steps: int, first: str, second: str, both: str) -> list[float]:
@@ -223,20 +285,28 @@ def main() -> None:
     mode = parser.add_mutually_exclusive_group()      # none: the per-setting child processes
     mode.add_argument("--cache", default=None, help="MiB,MiB,...: the simulation beside plain streams, here")
     mode.add_argument("--widths", default=None, help="W,W,...: the program-order body at these widths, here")
+    mode.add_argument("--blocks", default=None, help="N,N,...: N env steps, then N updates, per block, here")
     mode.add_argument("--sizes", action="store_true", help="the compiled family step's and update's sizes, here")
+    parser.add_argument("--peer", action="store_true", help="--blocks at Brax's SAC schedule (the bench's peer's)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.peer and not args.blocks:
+        parser.error("--peer goes with --blocks")
     if args.child:
         print(json.dumps(child(args.steps, args.rounds)))
         return
-    record = {"command": "python " + " ".join(sys.argv), "steps": args.steps, "rounds": args.rounds}
+    from hipjax.bench.timing import _commit, machine_info
+
+    record = {"command": "python " + " ".join(sys.argv), "commit": _commit(), "machine": machine_info(),
+              "steps": args.steps, "rounds": args.rounds}
     if args.sizes:
         record.update(sizes(args.steps))
         print(json.dumps(record, indent=1))
-    elif args.widths or args.cache:
+    elif args.widths or args.cache or args.blocks:
         run = (width_child, [int(v) for v in args.widths.split(",")]) if args.widths else \
+            (block_child, [int(v) for v in args.blocks.split(",")]) if args.blocks else \
             (cache_child, [float(v) for v in args.cache.split(",")])
-        record.update(run[0](args.steps, args.rounds, run[1]))
+        record.update(run[0](args.steps, args.rounds, run[1], **({"peer": True} if args.peer else {})))
         _report("this process", record, args.steps)
     else:
         record["children"] = []
@@ -268,7 +338,10 @@ def _report(where: str, result: dict, steps: int) -> None:
     print(f"{where}: ms per loop step, medians: " + ", ".join(f"{k} {v:.3f}" for k, v in medians.items())
           + "\n  surcharge per round: " + "; ".join(f"{k} " + ", ".join(f"{v:.2f}" for v in vs)
                                                    for k, vs in result["surcharge_ms_per_step"].items())
-          + (f"\n  the update's bytes: {result['update_bytes']}" if "update_bytes" in result else ""), flush=True)
+          + (f"\n  the update's bytes: {result['update_bytes']}" if "update_bytes" in result else "")
+          + "".join(f"\n  {k}, per round: " + ", ".join(f"{v:.3f}" for v in vs)
+                    + f" (median {statistics.median(vs):.3f})"
+                    for k, vs in result.get("speedup_per_round", {}).items()), flush=True)
 
 if __name__ == "__main__":
     main()

@@ -79,8 +79,8 @@ def prepare_pipeline_process(pipeline: bool) -> None:
     The intra-op pool is left as the process has it (PJRT_NPROC, else one thread per core). Both
     devices run on it, and the device that waits at the swap holds a thread: on 2 cores, one thread
     more made the pipeline 1.11-1.48x faster where the update dominates (though no faster than the
-    plain program with the default pool), and 0.67x where the simulation and the update take about
-    as long (docs/speed.md, pipeline)."""
+    plain program with the default pool), and 0.87x where the simulation and the update take about
+    as long (ABBA order; 0.67x in a first run; docs/speed.md, pipeline)."""
     # No public way to ask whether the backends have started.
     from jax._src import xla_bridge
 

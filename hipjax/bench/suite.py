@@ -28,6 +28,7 @@ from hipjax.bench.measure import (
     updates_per_loop_step,
 )
 from hipjax.bench.peer import peer_rates
+from hipjax.bench.precision import ORIGINAL_SCHEDULE
 from hipjax.bench.report import _command, _fmt, _row, _span, _target, text_table, write
 from hipjax.bench.timing import in_last_rounds, interleaved, machine_info, median, timed
 from hipjax.config import Config, ConfigError
@@ -49,6 +50,11 @@ DEVICES_NOTE = ("host devices share this machine's {cores} cores, so the ratio s
 # Issue 16's: efficiency >= 0.9 as the median of rounds, >= 1.2x Brax; the compile is this project's.
 TARGETS = {"efficiency": 0.9, "peer_ratio": 1.2, "compile_chunk_s": 60.0}
 PEER_SCHEDULE = {"sac.actor_update_period": 1, "sac.target_update_period": 1, "sac.update_order": "parallel"}
+# The schedules that the speed experiments set side by side (experiments/pipeline_ab.py and others):
+# the original's on walker_walk_v0 (the issue's side-by-side), Brax's and the paper's on walker_run_v1.
+EXPERIMENT_SCHEDULES = {"original": {"env.name": "walker_walk_v0", **ORIGINAL_SCHEDULE},
+                        "peer": {"env.name": "walker_run_v1", "algo": "sac", **PEER_SCHEDULE},
+                        "paper": {"env.name": "walker_run_v1", "algo": "sac"}}
 
 
 def peer_schedule_changes(cfg: Config) -> dict:

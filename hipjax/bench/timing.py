@@ -4,6 +4,7 @@ calls made next to each other (`interleaved`), since this machine's speed drifts
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import platform
 import time
@@ -105,6 +106,15 @@ def ratio_table(ratios: dict[str, list[float]], per: str) -> list[str]:
     return [f"| ratio | median | {per} |", "|---|---:|---|"] + [
         f"| {name} | **{median(values):.2f}** | {' '.join(f'{x:.2f}' for x in values)} |"
         for name, values in ratios.items()]
+
+
+def write_record(stem: str, text: str, record: dict) -> None:
+    """An experiment's record, under its path `stem`: `.md` (the text it printed) and `.json` (its data)."""
+    os.makedirs(os.path.dirname(stem) or ".", exist_ok=True)
+    with open(stem + ".json", "w") as f:
+        json.dump(record, f, indent=1)
+    with open(stem + ".md", "w") as f:
+        f.write(text)
 
 
 def median(values) -> float:
