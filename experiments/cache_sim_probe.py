@@ -10,11 +10,12 @@ at walker_run_v1 SAC's bench shapes (width 256, no φ, 4 × 128 rows):
   update                 `algo.update` on a fixed random batch;
   simulation -> update   both in one body, the update's batch read after the env step (the program's order).
 Per loop step it gives the instructions (Ir), data references, and misses at L1 and at the last level
-(LL), each body's counts taken over a scan of K loop steps after one warm scan, so the simulated
-caches start as the body leaves them. surcharge = (simulation -> update) - simulation - update, per
-event. Callgrind simulates one cache hierarchy of two levels (L1, LL) and no prefetcher, so LL is set
-to one size at a time: `--levels L2,1M,2M,L3` runs one child each, with this machine's L2, caches of
-1 and 2 MiB (2 MiB: the L2 of the Zen 4 that section 14 measured the surcharge on), and this machine's L3.
+(LL), each body's counts taken as a scan of 2K loop steps less one of K, after one warm scan, so the
+simulated caches start as the body leaves them and the per-call costs (Python, dispatch) cancel.
+surcharge = (simulation -> update) - simulation - update, per event. Callgrind simulates one cache
+hierarchy of two levels (L1, LL) and no prefetcher, so LL is set to one size at a time: `--levels
+L2,1M,2M,L3` runs one child each, with this machine's L2, caches of 1 and 2 MiB (2 MiB: the L2 of the
+Zen 4 that section 14 measured the surcharge on), and this machine's L3.
 
 Beside the counts, natively and in one process: the same bodies timed in interleaved rounds (longer
 scans, `--time_steps`), and the load-to-use latency of this machine's caches and memory by a pointer
@@ -26,7 +27,7 @@ do not compile.
 
 Needs valgrind (with its headers, valgrind/callgrind.h) and a C compiler.
 
-    python experiments/cache_sim_probe.py [--steps 4] [--time_steps 100] [--rounds 8] [--levels L2,1M,2M,L3]
+    python experiments/cache_sim_probe.py [--steps 2] [--time_steps 100] [--rounds 8] [--levels L2,1M,2M,L3]
         [--jobs 2] [--out STEM]
 """
 
@@ -114,8 +115,9 @@ def _child_env(cache_dir: str) -> dict:
 
 def child(steps: int, time_steps: int, rounds: int, library: str) -> dict:
     """The three bodies' timers (compiled, or loaded from the cache, and warmed); then, natively,
-    their interleaved times at `time_steps` loop steps per call (after compiling the `steps` ones
-    into the cache), or, under callgrind, one warm and one counted call of each."""
+    their interleaved times at `time_steps` loop steps per call (after compiling the counted ones
+    into the cache), or, under callgrind, per body: a warm call of K loop steps, then one of 2K and
+    one of K, each dumped, so that their difference holds K loop steps and no per-call cost."""
     import jax._src.cache_key as cache_key
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -133,38 +135,44 @@ def child(steps: int, time_steps: int, rounds: int, library: str) -> dict:
         program = _program(k)
         return {"simulation": _body_timer(program, True), "update": _body_timer(program, False, True),
                 "simulation -> update": _body_timer(program, True, True, dependent=True)}
-    counted = timers(steps)
+    short, long = timers(steps), timers(2 * steps)
     if not probe.probe_on_valgrind():
         return {"seconds": bench.interleaved(timers(time_steps), rounds)}
-    for name, call in counted.items():
+    for name in BODIES:
         probe.probe_start()
-        call()
+        short[name]()
+        # The first dump after instrumentation restarts can hold negative totals (seen with callgrind
+        # 3.19), so the warm call's dump is never read.
         probe.probe_dump(f"warm {name}".encode())
-        call()
-        probe.probe_dump(f"counted {name}".encode())
+        long[name]()
+        probe.probe_dump(f"long {name}".encode())
+        short[name]()
+        probe.probe_dump(f"short {name}".encode())
         probe.probe_stop()
     return {}
 
 
-def read_dumps(stem: str) -> dict[str, dict[str, int]]:
-    """The counted dumps' event totals, by body."""
-    counts = {}
-    for path in glob.glob(stem + "*"):
+def read_dumps(stem: str) -> dict[str, dict[str, dict[str, int]]]:
+    """The long and short dumps' event totals, by call and body."""
+    counts: dict[str, dict[str, dict[str, int]]] = {"long": {}, "short": {}}
+    for path in glob.glob(stem + ".*"):
         text = open(path).read()
-        trigger = re.search(r"^desc: Trigger: Client Request: counted (.+)$", text, re.M)
+        trigger = re.search(r"^desc: Trigger: Client Request: (long|short) (.+)$", text, re.M)
         if not trigger:
             continue
         events = re.search(r"^events: (.+)$", text, re.M).group(1).split()
         totals = re.search(r"^(?:summary|totals): (.+)$", text, re.M).group(1).split()
-        counts[trigger.group(1)] = dict(zip(events, map(int, totals)))
-    missing = set(BODIES) - set(counts)
+        counts[trigger.group(1)][trigger.group(2)] = dict(zip(events, map(int, totals)))
+    missing = [f"{call} {body}" for call in counts for body in BODIES if body not in counts[call]]
     if missing:
-        sys.exit(f"callgrind wrote no counted dump for {sorted(missing)} under {stem}*")
+        sys.exit(f"callgrind wrote no dump for {missing} under {stem}.*")
     return counts
 
 
-def per_step(counts: dict[str, dict[str, int]], steps: int) -> dict[str, dict[str, float]]:
-    rows = {body: {e: counts[body].get(e, 0) / steps for e in EVENTS} for body in BODIES}
+def per_step(counts: dict[str, dict[str, dict[str, int]]], steps: int) -> dict[str, dict[str, float]]:
+    """Each event per loop step, (long - short) / K, and the surcharge row."""
+    rows = {body: {e: (counts["long"][body].get(e, 0) - counts["short"][body].get(e, 0)) / steps for e in EVENTS}
+            for body in BODIES}
     rows["surcharge"] = {e: rows["simulation -> update"][e] - rows["simulation"][e] - rows["update"][e]
                          for e in EVENTS}
     return rows
@@ -206,7 +214,7 @@ def ll_geometry(spec: str, caches: dict[str, dict]) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=4, help="loop steps per counted scan")
+    parser.add_argument("--steps", type=int, default=2, help="K: loop steps counted per body (as 2K - K)")
     parser.add_argument("--time_steps", type=int, default=100, help="loop steps per natively timed scan")
     parser.add_argument("--rounds", type=int, default=8, help="native interleaved rounds")
     parser.add_argument("--levels", default="L2,1M,2M,L3",
