@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 
 import jax
@@ -65,7 +64,7 @@ def main() -> None:
              f"{tuple(members)} per call, random actions, {args.rounds} interleaved rounds. Fields stacked over the "
              f"members: {', '.join(fam.differing_fields)}.", "",
              "| model | ms per step, median (min-max) |", "|---|---|"]
-    lines += [f"| {n} | {statistics.median(v):.3f} ({min(v):.3f}-{max(v):.3f}) |" for n, v in ms.items()]
+    lines += [f"| {n} | {timing.spread(v)} |" for n, v in ms.items()]
     lines += [""] + timing.ratio_table({f"{names[0]} / {names[1]}": [a / b for a, b in zip(ms[names[0]],
                                                                                          ms[names[1]])]}, "rounds")
     text = "\n".join(lines) + "\n"

@@ -40,7 +40,6 @@ import json
 import os
 import re
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -179,6 +178,8 @@ def per_step(counts: dict[str, dict[str, dict[str, int]]], steps: int) -> dict[s
 
 
 def report(record: dict) -> str:
+    from hipjax.bench.timing import spread
+
     ms = {k: [v / record["time_steps"] * 1e3 for v in vs] for k, vs in record["native"]["seconds"].items()}
     surcharge = [c - a - b for a, b, c in zip(ms["simulation"], ms["update"], ms["simulation -> update"])]
     lines = [f"# cache_sim_probe at {record['commit']}", "", f"`{record['command']}`", "",
@@ -186,7 +187,7 @@ def report(record: dict) -> str:
              + ", ".join(f"{k} {v['size'] // 1024} KiB {v['ways']}-way" for k, v in record["caches"].items()),
              "", "Native, one XLA thread, ms per loop step (median of the rounds; min-max):", ""]
     for name, values in {**ms, "surcharge": surcharge}.items():
-        lines.append(f"- {name}: {statistics.median(values):.3f} ({min(values):.3f}-{max(values):.3f})")
+        lines.append(f"- {name}: {spread(values)}")
     lines += ["", "Load-to-use latency by a pointer chase over each size, ns: "
               + ", ".join(f"{k} {v:.1f}" for k, v in record["latency_ns"].items()), ""]
     for spec, rows in record["simulated"].items():

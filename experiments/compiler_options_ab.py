@@ -104,7 +104,7 @@ def main() -> None:
              "| options | ms per loop step, median (min-max) | env-steps/s at the median | one update's largest "
              "relative difference |", "|---|---|---:|---:|"]
     for n, v in ms.items():
-        lines.append(f"| {n} | {statistics.median(v):.3f} ({min(v):.3f}-{max(v):.3f}) | "
+        lines.append(f"| {n} | {timing.spread(v)} | "
                      f"{1e3 * members / statistics.median(v):.0f} | {differences[n]:.1e} |")
     lines += [""] + timing.ratio_table(per_round, "rounds")
     text = "\n".join(lines) + "\n"

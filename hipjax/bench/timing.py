@@ -117,6 +117,11 @@ def write_record(stem: str, text: str, record: dict) -> None:
         f.write(text)
 
 
+def spread(values) -> str:
+    """A row of timings as the experiments' tables give it: `median (min-max)`, to 3 decimals."""
+    return f"{median(values):.3f} ({min(values):.3f}-{max(values):.3f})"
+
+
 def median(values) -> float:
     return float(np.median(np.asarray(values, dtype=float))) if len(values) else float("nan")
 
